@@ -1,0 +1,221 @@
+"""Host-side device classes: what the controller knows about each device on a bus.
+
+Each device owns its arbitration ids, builds its command payloads with the codec,
+and folds decoded feedback into its latest values and freshness bookkeeping. Bus
+I/O is ``RobotBus``'s job; these classes never touch python-can.
+
+Feedback of one SYNC may come in several frames ("parts": F/T force + torque, IMU
+quaternion + gyro + accel); a device is *fresh* in a tick when every part with that
+tick's counter arrived.
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+from hil.control.types import JOINT_NAMES, ImuData, JointMode, Wrench
+
+from . import codec
+from . import protocol as p
+from .bus_config import DeviceSpec
+
+
+class Part(NamedTuple):
+    """One per-SYNC feedback frame of a device."""
+    arbitration_id: int
+    decode: Callable[[bytes], NamedTuple]
+    bit: int
+
+
+class Device:
+    """Common freshness bookkeeping (mutable, updated by RobotBus every tick)."""
+
+    kind = ""
+
+    def __init__(self, spec: DeviceSpec, parts: tuple[tuple[int, Callable], ...]):
+        self.spec = spec
+        self.label = spec.label
+        self.node = spec.node
+        self.parts = tuple(Part(p.frame_id(func, spec.node), dec, 1 << i)
+                           for i, (func, dec) in enumerate(parts))
+        self.full_mask = (1 << len(self.parts)) - 1
+        self.rx_mask = 0
+        self.ever_fresh = False
+        self.age_ticks = 0          # ticks since the last complete sample (0 = this tick)
+        self.missed_ticks = 0       # ticks that ended without a complete sample
+        self.stale_frames = 0       # frames with an old counter (late / delayed)
+        self.duplicate_frames = 0   # second frame of the same part in one tick
+        self.decode_errors = 0
+
+    @property
+    def fresh(self) -> bool:
+        return self.rx_mask == self.full_mask
+
+    def end_tick(self) -> None:
+        if self.rx_mask == self.full_mask:
+            self.age_ticks = 0
+            self.ever_fresh = True
+        else:
+            self.age_ticks += 1
+            self.missed_ticks += 1
+        self.rx_mask = 0
+
+    def on_part(self, part: Part, value: NamedTuple) -> None:  # pragma: no cover
+        raise NotImplementedError
+
+
+class MotorDriver(Device):
+    """One joint's motor driver: impedance commands, mode, clear-fault, feedback and
+    the low-rate status/heartbeat (with its latched fault)."""
+
+    kind = "motor"
+
+    def __init__(self, spec: DeviceSpec):
+        super().__init__(spec, ((p.Func.MOTOR_FB, codec.decode_motor_fb),))
+        self.joint = spec.name
+        self.index = JOINT_NAMES.index(spec.name)
+        self.cmd_id = p.frame_id(p.Func.MOTOR_CMD, spec.node)
+        self.mode_id = p.frame_id(p.Func.MOTOR_MODE, spec.node)
+        self.clear_id = p.frame_id(p.Func.CLEAR_FAULT, spec.node)
+        self.status_id = p.frame_id(p.Func.MOTOR_STATUS, spec.node)
+        self.q = self.qd = self.tau = 0.0
+        self.fb_status = 0
+        # mode handshake
+        self.requested_mode: int | None = None
+        self.mode_sent_tick = -(1 << 30)
+        # status / heartbeat
+        self.state = int(JointMode.OFF)
+        self.fault = p.Fault.NONE
+        self.status_flags = 0
+        self.temperature = math.nan
+        self.bus_voltage = math.nan
+        self.status_counter: int | None = None
+        self.status_frames = 0
+        self.status_missed = 0
+        self.status_duplicates = 0
+        self.status_tick = -1
+
+    # --- commands
+    def command(self, q: float, qd: float, kp: float, kd: float, tau_ff: float,
+                counter: int) -> bytes:
+        try:
+            return codec.encode_motor_cmd(q, qd, kp, kd, tau_ff, counter)
+        except ValueError as exc:
+            raise ValueError(f"joint {self.joint}: {exc}") from None
+
+    @staticmethod
+    def mode_request(mode: int, counter: int) -> bytes:
+        return codec.encode_motor_mode(int(JointMode(mode)), counter)
+
+    @staticmethod
+    def clear_fault_request(counter: int) -> bytes:
+        return codec.encode_clear_fault(counter)
+
+    # --- feedback
+    def on_part(self, part: Part, fb: codec.MotorFb) -> None:
+        self.q, self.qd, self.tau, self.fb_status = fb.position, fb.velocity, fb.torque, \
+            fb.status
+
+    def on_status(self, st: codec.MotorStatus, tick: int) -> None:
+        if self.status_counter is not None:
+            gap = (st.counter - self.status_counter) & 0xFF
+            if gap == 0:
+                self.status_duplicates += 1
+                return
+            self.status_missed += gap - 1
+        self.status_counter = st.counter
+        self.status_frames += 1
+        self.status_tick = tick
+        self.state = st.state
+        try:
+            self.fault = p.Fault(st.fault)
+        except ValueError:
+            self.fault = p.Fault.DRIVER_FAULT
+        self.status_flags = st.flags
+        self.temperature = st.temperature
+        self.bus_voltage = st.bus_voltage
+
+    @property
+    def reported_mode(self) -> int:
+        """Mode from the last feedback frame (bits 0-1 of status)."""
+        return self.fb_status & p.FbStatus.MODE_MASK
+
+    @property
+    def latched(self) -> bool:
+        """A fault is latched (from the feedback bit, else the last status frame)."""
+        if self.ever_fresh:
+            return bool(self.fb_status & p.FbStatus.FAULT)
+        return bool(self.status_flags & p.StatusFlags.FAULT_LATCHED)
+
+
+class FtSensor(Device):
+    """Six-axis force/torque sensor (two frames per SYNC) with tare."""
+
+    kind = "ft"
+
+    def __init__(self, spec: DeviceSpec):
+        super().__init__(spec, ((p.Func.FT_FORCE, codec.decode_ft_force),
+                                (p.Func.FT_TORQUE, codec.decode_ft_torque)))
+        self.side = spec.name
+        self.tare_id = p.frame_id(p.Func.FT_TARE, spec.node)
+        self.force = np.zeros(3)
+        self.torque = np.zeros(3)
+        self.force_saturation = 0
+        self.torque_saturation = 0
+
+    @staticmethod
+    def tare_request(counter: int) -> bytes:
+        return codec.encode_ft_tare(counter)
+
+    def on_part(self, part: Part, v: codec.Vec3) -> None:
+        if part.bit == 1:
+            self.force = np.array((v.x, v.y, v.z))
+            self.force_saturation = v.saturation
+        else:
+            self.torque = np.array((v.x, v.y, v.z))
+            self.torque_saturation = v.saturation
+
+    @property
+    def saturated(self) -> bool:
+        return bool(self.force_saturation or self.torque_saturation)
+
+    def wrench(self) -> Wrench:
+        return Wrench(self.force.copy(), self.torque.copy())
+
+
+class Imu(Device):
+    """IMU: quaternion (renormalised here), angular rate, specific force."""
+
+    kind = "imu"
+
+    def __init__(self, spec: DeviceSpec):
+        super().__init__(spec, ((p.Func.IMU_QUAT, codec.decode_imu_quat),
+                                (p.Func.IMU_GYRO, codec.decode_imu_gyro),
+                                (p.Func.IMU_ACCEL, codec.decode_imu_accel)))
+        self.quat = np.array((1.0, 0.0, 0.0, 0.0))
+        self.gyro = np.zeros(3)
+        self.accel = np.zeros(3)
+        self.saturation = 0
+
+    def on_part(self, part: Part, v: NamedTuple) -> None:
+        if part.bit == 1:
+            q = np.array((v.w, v.x, v.y, v.z))
+            n = float(np.sqrt(q @ q))
+            if n > 0.5:          # a garbage/empty quaternion keeps the last good one
+                self.quat = q / n
+        elif part.bit == 2:
+            self.gyro = np.array((v.x, v.y, v.z))
+            self.saturation = (self.saturation & 0xF0) | v.saturation
+        else:
+            self.accel = np.array((v.x, v.y, v.z))
+            self.saturation = (self.saturation & 0x0F) | (v.saturation << 4)
+
+    def data(self) -> ImuData:
+        return ImuData(self.quat.copy(), self.gyro.copy(), self.accel.copy())
+
+
+def make_device(spec: DeviceSpec) -> Device:
+    cls = {"motor": MotorDriver, "ft": FtSensor, "imu": Imu}[spec.kind]
+    return cls(spec)

@@ -1,0 +1,97 @@
+"""Typed snapshots of bus and device health (``RobotBus.health()``)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from hil.control.types import JointMode
+
+from .errors import BusState
+from .protocol import Fault
+
+
+@dataclass(frozen=True)
+class DeviceHealth:
+    label: str              # joint name, ft_left, ft_right, imu
+    kind: str               # motor | ft | imu
+    bus: str
+    node: int
+    fresh: bool             # a complete sample arrived in the last tick
+    age_ticks: int          # ticks since the last complete sample (0 = fresh)
+    missed_ticks: int       # ticks that ended without a complete sample
+    stale_frames: int       # frames with an old counter, ignored
+    duplicate_frames: int   # repeated frames of one tick, ignored
+    decode_errors: int      # malformed frames (wrong dlc / key), ignored
+
+
+@dataclass(frozen=True)
+class MotorHealth:
+    joint: str
+    mode: JointMode              # as reported in the last feedback frame
+    requested_mode: JointMode | None
+    latched: bool                # a fault is latched (needs clear_faults())
+    timeout: bool                # ... and it is the command watchdog
+    fault: Fault                 # fault code from the last status frame
+    temperature_c: float
+    bus_voltage_v: float
+    status_frames: int
+    status_missed: int           # gaps in the status counter
+    status_age_ticks: int        # ticks since the last status frame (-1 = never)
+
+
+@dataclass(frozen=True)
+class BusStats:
+    name: str
+    state: BusState              # from the last error frame (ACTIVE if none)
+    error_frames: int
+    warning_frames: int
+    passive_frames: int
+    bus_off_frames: int
+    last_error: str | None       # description of the last error frame
+    echoes_ignored: int          # own frames seen back (udp_multicast), dropped by id
+    unknown_frames: int          # feedback ids not configured on this bus
+    send_errors: int
+    last_send_error: str | None
+    incomplete_ticks: int        # ticks that ended with frames missing on this bus
+    overflow_ticks: int          # ticks that hit max_frames_per_tick
+
+
+@dataclass(frozen=True)
+class BusHealth:
+    tick: int
+    counter: int                 # SYNC counter of the last tick
+    all_fresh: bool
+    buses: tuple[BusStats, ...]
+    devices: tuple[DeviceHealth, ...]
+    motors: tuple[MotorHealth, ...]
+
+    def device(self, label: str) -> DeviceHealth:
+        for d in self.devices:
+            if d.label == label:
+                return d
+        raise KeyError(label)
+
+    def motor(self, joint: str) -> MotorHealth:
+        for m in self.motors:
+            if m.joint == joint:
+                return m
+        raise KeyError(joint)
+
+    def bus(self, name: str) -> BusStats:
+        for b in self.buses:
+            if b.name == name:
+                return b
+        raise KeyError(name)
+
+    @property
+    def latched_faults(self) -> dict[str, Fault]:
+        """Joints with a latched fault -> code (TIMEOUT if only the bit is known)."""
+        out = {}
+        for m in self.motors:
+            if m.latched:
+                out[m.joint] = m.fault if m.fault != Fault.NONE else (
+                    Fault.TIMEOUT if m.timeout else Fault.DRIVER_FAULT)
+        return out
+
+    @property
+    def error_frames(self) -> int:
+        return sum(b.error_frames for b in self.buses)

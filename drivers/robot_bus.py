@@ -1,0 +1,340 @@
+"""``RobotBus``: the controller's single-threaded, per-tick view of all CAN buses.
+
+Per tick (no Notifier threads, no blocking reads)::
+
+    sync()            send SYNC (rolling counter) on every bus
+    write(cmd)        mode requests when needed + one impedance command per motor
+    drain()           recv(0) on every bus until every expected frame of this tick
+                      is in, or the receive deadline passes (bounded per bus)
+    -> SensorData     last good values; ``fresh`` False if any device is stale
+
+``tick(cmd, t)`` does exactly that (SYNC, commands, drain). ``read(t)`` (SYNC +
+drain) and ``write(cmd)`` are the same steps split, for a loop that sends the
+commands of tick k at the end of tick k, before SYNC k+1 (one period less of
+latency; DESIGN.md's order).
+
+Ignored and counted: the bus's own frames seen back (udp_multicast echoes all
+frames; every command id has bit 10 clear), feedback with an old counter (late or
+delayed frames: ``stale_frames``), a second frame of one part in a tick
+(``duplicate_frames``), malformed frames (``decode_errors``). Error frames are
+decoded and surfaced per bus. Freshness, age and missed ticks are per device;
+latched driver faults come from the feedback status bits and the status frames.
+"""
+from __future__ import annotations
+
+import select
+import time
+from typing import Callable
+
+import can
+import numpy as np
+
+from hil.control.types import (N_JOINTS, ImuData, JointCommands, JointMode, SensorData,
+                               Wrench)
+
+from . import codec
+from . import protocol as p
+from .bus_config import BusConfig
+from .devices import Device, FtSensor, Imu, MotorDriver, Part, make_device
+from .errors import BusState, CtrlStatus, ErrClass, decode_error_frame
+from .factory import close_buses, open_buses
+from .health import BusHealth, BusStats, DeviceHealth, MotorHealth
+
+
+class _BusIo:
+    """One bus: its python-can handle, its devices' id table and its counters."""
+
+    def __init__(self, name: str, bus: can.BusABC, fd: bool, devices: list[Device]):
+        self.name = name
+        self.bus = bus
+        self.fd = fd
+        self.devices = devices
+        self.parts: dict[int, tuple[Device, Part]] = {
+            part.arbitration_id: (d, part) for d in devices for part in d.parts}
+        self.status_ids: dict[int, MotorDriver] = {
+            d.status_id: d for d in devices if isinstance(d, MotorDriver)}
+        self.expected = sum(len(d.parts) for d in devices)
+        self.missing = 0
+        self.frames_this_tick = 0
+        try:
+            self.fileno: int | None = bus.fileno()
+            if not isinstance(self.fileno, int) or self.fileno < 0:
+                self.fileno = None
+        except (NotImplementedError, AttributeError, OSError, ValueError):
+            self.fileno = None
+        self.state = BusState.ACTIVE
+        self.error_frames = self.warning_frames = self.passive_frames = 0
+        self.bus_off_frames = 0
+        self.last_error: str | None = None
+        self.echoes = self.unknown = self.send_errors = 0
+        self.last_send_error: str | None = None
+        self.incomplete_ticks = self.overflow_ticks = 0
+
+    def message(self, arbitration_id: int, dlc: int) -> can.Message:
+        return can.Message(arbitration_id=arbitration_id, is_extended_id=False,
+                           data=bytearray(dlc), is_fd=self.fd, bitrate_switch=self.fd)
+
+    def on_error_frame(self, msg: can.Message) -> None:
+        info = decode_error_frame(msg.arbitration_id, msg.data)
+        self.error_frames += 1
+        self.last_error = info.describe()
+        if info.state == BusState.BUS_OFF:
+            self.bus_off_frames += 1
+        elif info.state == BusState.PASSIVE:
+            self.passive_frames += 1
+        elif info.state == BusState.WARNING:
+            self.warning_frames += 1
+        if ErrClass.RESTARTED in info.classes or CtrlStatus.ACTIVE in info.ctrl:
+            self.state = BusState.ACTIVE
+        elif info.state > BusState.ACTIVE:
+            self.state = info.state
+
+    def stats(self) -> BusStats:
+        return BusStats(self.name, self.state, self.error_frames, self.warning_frames,
+                        self.passive_frames, self.bus_off_frames, self.last_error,
+                        self.echoes, self.unknown, self.send_errors, self.last_send_error,
+                        self.incomplete_ticks, self.overflow_ticks)
+
+
+class RobotBus:
+    """All buses of a ``BusConfig``; see the module docstring for the tick.
+
+    ``buses``: already-open python-can buses by name (default: opened from ``cfg``
+    and closed by ``close()``). ``poll``: for in-process tests only, a callable that
+    runs the device side (the emulator) while the drain waits; it returns False when
+    the device side is idle, so the drain ends without waiting for the deadline.
+    """
+
+    def __init__(self, cfg: BusConfig, buses: dict[str, can.BusABC] | None = None,
+                 poll: Callable[[], bool] | None = None,
+                 clock: Callable[[], float] = time.perf_counter):
+        self.cfg = cfg
+        self._owns = buses is None
+        self._raw = open_buses(cfg) if buses is None else buses
+        self._poll = poll
+        self._clock = clock
+        self.devices: list[Device] = []
+        self._io: list[_BusIo] = []
+        for spec in cfg.buses:
+            devs = [make_device(d) for d in spec.devices]
+            self.devices += devs
+            self._io.append(_BusIo(spec.name, self._raw[spec.name], spec.fd, devs))
+        self.motors: list[MotorDriver | None] = [None] * N_JOINTS
+        self._motor_io: list[tuple[MotorDriver, _BusIo, can.Message]] = []
+        for io in self._io:
+            for d in io.devices:
+                if isinstance(d, MotorDriver):
+                    self.motors[d.index] = d
+                    self._motor_io.append((d, io, io.message(d.cmd_id, 8)))
+        self.ft: dict[str, tuple[FtSensor, _BusIo]] = {
+            d.side: (d, io) for io in self._io for d in io.devices if isinstance(d, FtSensor)}
+        self.imu: Imu | None = next((d for d in self.devices if isinstance(d, Imu)), None)
+        self._sync_msgs = [(io, io.message(p.SYNC_ID, 1)) for io in self._io]
+        self._filenos = [io.fileno for io in self._io]
+        self._can_select = all(f is not None for f in self._filenos)
+        self._deadline_s = cfg.host.rx_deadline_ms * 1e-3
+        self._tx_timeout = cfg.host.tx_timeout_ms * 1e-3
+        self._max_frames = cfg.host.max_frames_per_tick
+        self.tick_count = 0
+        self.counter = 0
+        self._pending = 0
+        self._cmd_counter = 0
+
+    # ------------------------------------------------------------ the tick
+    def tick(self, cmd: JointCommands, t: float) -> SensorData:
+        """SYNC, then ``cmd``, then drain this tick's feedback -> SensorData."""
+        self.sync()
+        self.write(cmd)
+        self.drain()
+        return self.sensors(t)
+
+    def read(self, t: float) -> SensorData:
+        """SYNC, then drain this tick's feedback (commands are sent by ``write``)."""
+        self.sync()
+        self.drain()
+        return self.sensors(t)
+
+    def sync(self) -> None:
+        """Start a tick: new counter, SYNC on every bus."""
+        self.tick_count += 1
+        self.counter = self.tick_count & 0xFF
+        self._cmd_counter = self.counter & 0xF
+        payload = codec.encode_sync(self.counter)
+        for io, msg in self._sync_msgs:
+            msg.data[:] = payload
+            self._send(io, msg)
+        self._pending = 0
+        for io in self._io:
+            io.missing = io.expected
+            io.frames_this_tick = 0
+            self._pending += io.expected
+
+    def write(self, cmd: JointCommands) -> None:
+        """Mode requests (on change, retried while the driver disagrees) and one
+        impedance command per motor, carrying the SYNC counter mod 16. All payloads
+        are encoded before anything is sent, so a NaN raises ``ValueError`` (naming
+        the joint and field) without a half-sent tick."""
+        mode, q, qd, kp, kd, tau = (cmd.mode, cmd.q_des, cmd.qd_des, cmd.kp, cmd.kd,
+                                    cmd.tau_ff)
+        c = self._cmd_counter
+        payloads = [m.command(float(q[m.index]), float(qd[m.index]), float(kp[m.index]),
+                              float(kd[m.index]), float(tau[m.index]), c)
+                    for m, _, _ in self._motor_io]
+        retry = self.cfg.host.mode_retry_ticks
+        for (m, io, msg), payload in zip(self._motor_io, payloads):
+            want = int(mode[m.index])
+            if want != m.requested_mode or (
+                    m.reported_mode != want and self.tick_count - m.mode_sent_tick >= retry):
+                self.send_frame(io, m.mode_id, m.mode_request(want, self.counter))
+                m.requested_mode = want
+                m.mode_sent_tick = self.tick_count
+            msg.data[:] = payload
+            self._send(io, msg)
+
+    def drain(self) -> None:
+        """Receive until every expected frame of this tick is in or the deadline
+        passes; then close the tick's freshness bookkeeping."""
+        deadline = self._clock() + self._deadline_s
+        ios = self._io
+        while self._pending > 0:
+            got = False
+            for io in ios:
+                if io.frames_this_tick >= self._max_frames:
+                    continue
+                msg = io.bus.recv(0)
+                if msg is None:
+                    continue
+                got = True
+                io.frames_this_tick += 1
+                if io.frames_this_tick == self._max_frames:
+                    io.overflow_ticks += 1
+                self._handle(io, msg)
+            if got:
+                if self._clock() >= deadline:
+                    break
+                continue
+            if self._poll is not None:
+                if not self._poll():
+                    break
+                continue
+            remaining = deadline - self._clock()
+            if remaining <= 0:
+                break
+            if self._can_select:
+                select.select(self._filenos, [], [], remaining)
+        for io in ios:
+            if io.missing > 0:
+                io.incomplete_ticks += 1
+        for d in self.devices:
+            d.end_tick()
+
+    def _handle(self, io: _BusIo, msg: can.Message) -> None:
+        if msg.is_error_frame:
+            io.on_error_frame(msg)
+            return
+        arb = msg.arbitration_id
+        if not arb & p.FEEDBACK_BIT or msg.is_extended_id:
+            io.echoes += 1          # own SYNC / command seen back, or another host's
+            return
+        entry = io.parts.get(arb)
+        if entry is None:
+            m = io.status_ids.get(arb)
+            if m is None:
+                io.unknown += 1
+                return
+            try:
+                m.on_status(codec.decode_motor_status(bytes(msg.data)), self.tick_count)
+            except codec.FrameError:
+                m.decode_errors += 1
+            return
+        dev, part = entry
+        try:
+            value = part.decode(bytes(msg.data))
+        except codec.FrameError:
+            dev.decode_errors += 1
+            return
+        if value.counter != self.counter:
+            dev.stale_frames += 1
+            return
+        if dev.rx_mask & part.bit:
+            dev.duplicate_frames += 1
+            return
+        dev.rx_mask |= part.bit
+        dev.on_part(part, value)
+        io.missing -= 1
+        self._pending -= 1
+
+    # ------------------------------------------------------------- outputs
+    def sensors(self, t: float) -> SensorData:
+        """SensorData from the latest values (held when a device is stale)."""
+        q = np.zeros(N_JOINTS)
+        qd = np.zeros(N_JOINTS)
+        tau = np.zeros(N_JOINTS)
+        for m in self.motors:
+            if m is not None:
+                q[m.index], qd[m.index], tau[m.index] = m.q, m.qd, m.tau
+        left = self.ft["left"][0].wrench() if "left" in self.ft else Wrench.zero()
+        right = self.ft["right"][0].wrench() if "right" in self.ft else Wrench.zero()
+        imu = self.imu.data() if self.imu is not None else ImuData(
+            np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3))
+        fresh = all(d.age_ticks == 0 for d in self.devices)
+        return SensorData(t=t, q=q, qd=qd, tau=tau, ft_left=left, ft_right=right, imu=imu,
+                          fresh=fresh)
+
+    def health(self) -> BusHealth:
+        devices = tuple(DeviceHealth(d.label, d.kind, d.spec.bus, d.node, d.age_ticks == 0
+                                     and d.ever_fresh, d.age_ticks, d.missed_ticks,
+                                     d.stale_frames, d.duplicate_frames, d.decode_errors)
+                        for d in self.devices)
+        motors = tuple(MotorHealth(
+            m.joint, JointMode(m.reported_mode) if m.reported_mode <= 2 else JointMode.OFF,
+            None if m.requested_mode is None else JointMode(m.requested_mode), m.latched,
+            bool(m.fb_status & p.FbStatus.TIMEOUT), m.fault, m.temperature, m.bus_voltage,
+            m.status_frames, m.status_missed,
+            -1 if m.status_tick < 0 else self.tick_count - m.status_tick)
+            for m in self.motors if m is not None)
+        return BusHealth(self.tick_count, self.counter, all(d.fresh for d in devices),
+                         tuple(io.stats() for io in self._io), devices, motors)
+
+    # ------------------------------------------------------- one-shot frames
+    def send_frame(self, io: _BusIo, arbitration_id: int, payload: bytes) -> None:
+        msg = io.message(arbitration_id, len(payload))
+        msg.data[:] = payload
+        self._send(io, msg)
+
+    def clear_faults(self, joints: tuple[str, ...] | None = None) -> None:
+        """Send CLEAR_FAULT to ``joints`` (default: all motors)."""
+        for m, io, _ in self._motor_io:
+            if joints is None or m.joint in joints:
+                self.send_frame(io, m.clear_id, m.clear_fault_request(self.counter))
+                m.mode_sent_tick = -(1 << 30)   # re-request the wanted mode next write
+
+    def tare(self, sides: tuple[str, ...] | None = None) -> None:
+        """Tare the F/T sensors (default both)."""
+        for side, (ft, io) in self.ft.items():
+            if sides is None or side in sides:
+                self.send_frame(io, ft.tare_id, ft.tare_request(self.counter))
+
+    def estop(self) -> None:
+        """E-stop broadcast on every bus (drivers latch ESTOP and damp)."""
+        for io in self._io:
+            self.send_frame(io, p.ESTOP_ID, codec.encode_estop(self.counter))
+
+    def _send(self, io: _BusIo, msg: can.Message) -> None:
+        try:
+            io.bus.send(msg, timeout=self._tx_timeout)
+        except can.CanError as exc:
+            io.send_errors += 1
+            io.last_send_error = str(exc)
+
+    # ------------------------------------------------------------ lifetime
+    def close(self) -> None:
+        if self._owns:
+            close_buses(self._raw)
+
+    def __enter__(self) -> "RobotBus":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+

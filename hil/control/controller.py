@@ -1,0 +1,368 @@
+"""The walking controller: one object, `step(sensors, intent) -> commands` (Fig. 7).
+
+Per tick:
+  estimate (eq. 20, Kalman COM velocity, measured ZMP and CP)
+  -> footstep plan and CP end-of-step (backward recursion)
+  -> CPS (eq. 5, 6), run dT_CPT ahead of the robot; the robot's COM reference is the
+     CPS output delayed by dT_CPT (the paper's time gap between CPS and CPT)
+  -> CPT cZMP (eq. 5) -> projection on the support polygon (dP_cZMP)
+  -> ZMP controller (eq. 7) -> Cartesian COM input model (eq. 8, 9) -> IK
+  -> ZMP distributor (eq. 10-12) -> ankle torques
+  -> step time / landing position adjustors (eq. 13-19) -> swing-foot retargeting.
+Touchdown comes from the F/T normal force (estimator contact with hysteresis), not the
+clock: an early touchdown ends the single support at once; a late one holds the step
+(the swing foot keeps reaching down) for at most `max_late_touchdown`.
+Pure: no I/O, no python-can/lcm/mujoco.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from .com_input_model import ComInputModel
+from .cps import CapturePointEndOfStepController
+from .cpt import CapturePointTracking
+from .estimator import Estimate, StateEstimator
+from .footsteps import LEFT, RIGHT, FootstepPlan, Phase
+from .kinematics import LegKinematics
+from .lip import omega
+from .params import ControllerParams
+from .step_adjustment import StepAdjustor
+from .support_polygon import SupportPolygon
+from .swing_trajectory import SwingTrajectory
+from .types import (ANKLE_INDEX, N_JOINTS, Gait, JointCommands, JointMode, JOINT_NAMES, OperatorIntent,
+                    SensorData, Telemetry)
+from .zmp_controller import ZmpController
+from .zmp_distributor import ankle_joint_torques, distribute, limit_to_sole, to_foot_frame
+from .zmp_distributor import distribution_ratio
+
+SUPPORT_DOUBLE, SUPPORT_LEFT, SUPPORT_RIGHT = 0, 1, 2
+_IDX = {n: i for i, n in enumerate(JOINT_NAMES)}
+_ANKLE = ((_IDX["l_ankle_pitch"], _IDX["l_ankle_roll"]), (_IDX["r_ankle_pitch"], _IDX["r_ankle_roll"]))
+_YAW = (_IDX["l_hip_yaw"], _IDX["r_hip_yaw"])
+
+
+class ControllerError(RuntimeError):
+    pass
+
+
+class WalkingController:
+    def __init__(self, params: ControllerParams, kinematics: LegKinematics | None = None):
+        self.p = params
+        self.dt = params.dt
+        self.kin = kinematics or LegKinematics(params.robot_model)
+        self.mass = self.kin.mass
+        self.w = omega(params.com_height)
+        self.cps = CapturePointEndOfStepController(self.w, self.dt, params.dT_min)
+        self.cpt = CapturePointTracking(self.w, params.dT_cpt)
+        self.zmpc = ZmpController(self.w, params.kf, self.mass)
+        self.cim = ComInputModel(params.com_k_per_m, params.com_c_per_m, self.dt)
+        self.adjustor = StepAdjustor(self.w, params.adjust, params.use_step_time, params.use_step_position)
+        self.swing = SwingTrajectory(params.swing_height, params.landing_depth, freeze_s=params.adjust.freeze_s)
+        self.n_delay = max(1, int(round(params.dT_cpt / self.dt)))
+        self.telemetry = Telemetry()
+        self.estimator: StateEstimator | None = None
+        self.plan: FootstepPlan | None = None
+        self.initialized = False
+        self.steps_completed = 0
+        self._walk_requested = False
+        self._stop_requested = False
+        self._prev_gait = Gait.STAND
+        hl, hw = params.sole.length / 2 - params.polygon_margin, params.sole.width / 2 - params.polygon_margin
+        self._sole_x = (params.sole.offset_x - hl, params.sole.offset_x + hl)
+        self._sole_y = (-hw, hw)
+        s = params.servo
+        kp = np.full(N_JOINTS, s.kp)
+        kd = np.full(N_JOINTS, s.kd)
+        for i in _YAW:
+            kp[i], kd[i] = s.yaw_kp, s.yaw_kd
+        for i in ANKLE_INDEX:
+            kp[i] = kd[i] = 0.0
+        self._kp0, self._kd0 = kp, kd
+        self._q_des_prev: np.ndarray | None = None
+
+    # ----------------------------------------------------------------------------------
+    def reset(self, s: SensorData) -> None:
+        """Initialise from the first measurement: the robot stands on flat ground with
+        both soles flat; the world frame has its origin under the pelvis."""
+        kin = self.kin.measure(s.q)
+        feet = []
+        for k in (0, 1):
+            f = kin.foot_pos[k]
+            feet.append((float(f[0]), float(f[1]), 0.0))
+        self.estimator = StateEstimator(self.w, self.dt, self.p.estimator, (feet[0], feet[1]))
+        self.estimator.reset((feet[0], feet[1]), 0)
+        est = self.estimator.update(s, kin)
+        self._t = s.t
+        self.plan = FootstepPlan.stand(self.w, self.p.gait, (feet[0][:2], feet[1][:2]), s.t)
+        self.k = 0
+        self.cps.reset(est.com[:2], (0.0, 0.0))
+        self.cim.reset(est.com[:2])
+        self._delay = deque(maxlen=self.n_delay + 1)
+        out = self.cps.step(self.plan.segments[0].xi_eos, math.inf)
+        for _ in range(self.n_delay + 1):
+            self._delay.append(out)
+        pelvis = np.array(feet[0]) - kin.foot_pos[0]
+        self.kin.ik_reset(s.q, pelvis)
+        self._feet_cmd = [np.array(feet[0]), np.array(feet[1])]
+        self._feet_hold = [np.array(feet[0]), np.array(feet[1])]   # commanded support feet
+        self._touchdown = False
+        self._step_base = None
+        self._late = 0.0
+        self.initialized = True
+        self.steps_completed = 0
+        self._q_des_prev = None
+
+    def request_stop(self) -> None:
+        self._stop_requested = True
+
+    # ----------------------------------------------------------------------------------
+    def step(self, s: SensorData, intent: OperatorIntent) -> JointCommands:
+        if not self.initialized:
+            self.reset(s)
+        if not (np.all(np.isfinite(s.q)) and np.all(np.isfinite(s.qd))):
+            raise ControllerError("non-finite joint measurement")
+        p = self.p
+        t = s.t
+        kin = self.kin.measure(s.q)
+        est = self.estimator.update(s, kin)
+        if not all(math.isfinite(v) for v in est.cp + est.com):
+            raise ControllerError("estimator produced a non-finite state")
+        self._handle_intent(t, intent, est)
+        plan = self.plan
+        plan.extend_if_continuous(self.k)
+        k = self.k = plan.index_at(t, self.k)
+        seg = plan.segments[k]
+
+        # -- step bookkeeping (robot time) -------------------------------------------
+        in_ssp = False
+        if seg.phase == Phase.STEP:
+            if self._step_base is None or self._step_base[0] != k:
+                self._begin_step(k, t, est)
+            td_time = seg.t_end - p.gait.dsp_time
+            if not self._touchdown:
+                in_ssp = True
+                elapsed = t - seg.t_start
+                sw = seg.swing
+                if est.contact[sw] and elapsed > 0.5 * seg.ssp_time and self._feet_cmd[sw][2] < self._lift_z + 0.6 * p.swing_height:
+                    self._land(k, t, est)
+                    in_ssp = False
+                elif t >= td_time:
+                    self._late += self.dt
+                    if self._late >= p.max_late_touchdown:
+                        self._land(k, t, est)
+                        in_ssp = False
+                    else:
+                        plan.shift_time_from(k, self.dt)
+                        plan.recompute()
+        elif self._step_base is not None:
+            self._step_base = None
+        seg = plan.segments[k]
+
+        # -- CPS, dT_CPT ahead ---------------------------------------------------------
+        tau = t + p.dT_cpt
+        kc = plan.index_at(tau, k)
+        sc = plan.segments[kc]
+        out = self.cps.step(sc.xi_eos, sc.t_end - tau)
+        self._delay.append(out)
+        ref = self._delay[0]
+        xi_d = out.cp
+
+        # -- CPT and the support polygon ------------------------------------------------
+        czmp_raw = self.cpt.czmp(xi_d, est.cp)
+        if in_ssp:
+            st = seg.stance
+            support = SUPPORT_LEFT if st == LEFT else SUPPORT_RIGHT
+            feet_poly = [(est.feet[st][:2], _yaw(est.feet_rot[st]))]
+        else:
+            support = SUPPORT_DOUBLE
+            feet_poly = [(est.feet[0][:2], _yaw(est.feet_rot[0])), (est.feet[1][:2], _yaw(est.feet_rot[1]))]
+        poly = SupportPolygon.from_feet(feet_poly, p.sole, p.polygon_margin)
+        czmp, dP = poly.project(czmp_raw)
+
+        # -- adjustors (eq. 13-19) -------------------------------------------------------
+        if in_ssp:
+            self._adjust_step(k, t, est, czmp, dP)
+            seg = plan.segments[k]
+
+        # -- ZMP controller (eq. 7) and COM input model (eq. 8, 9) ----------------------
+        fz_tot = est.fz[0] + est.fz[1]
+        a_fb = self.zmpc.com_acc(est.zmp, czmp, fz_tot)
+        acc = (ref.com_acc[0] + a_fb[0], ref.com_acc[1] + a_fb[1])
+        xu = self.cim.step(ref.com, ref.com_vel, acc)
+
+        # -- feet targets and IK ----------------------------------------------------------
+        # support feet are held where they landed (commanded, not measured: a foot whose
+        # target followed its own measurement would float); the swing foot follows its
+        # trajectory. The COM target is moved into the commanded frame through the
+        # reference foot (estimated vs. commanded position).
+        hold = self._feet_hold
+        ref_f = est.ref_foot
+        er = est.feet[ref_f]
+        off = (hold[ref_f][0] - er[0], hold[ref_f][1] - er[1])
+        if in_ssp:
+            st, sw = seg.stance, seg.swing
+            ground = float(hold[st][2])
+            tgt = (seg.target[0] + off[0], seg.target[1] + off[1])
+            pos = self.swing.update(t, tgt, ground, seg.t_end - p.gait.dsp_time, self.dt)
+            self._feet_cmd[sw] = np.array(pos)
+            self._feet_cmd[st] = hold[st]
+        else:
+            self._feet_cmd[0], self._feet_cmd[1] = hold[0], hold[1]
+        zg = float(hold[seg.stance][2]) if in_ssp else 0.5 * float(hold[0][2] + hold[1][2])
+        com_t = np.array((xu[0] + off[0], xu[1] + off[1], zg + p.com_height))
+        q_des = self.kin.ik(com_t, (self._feet_cmd[0], self._feet_cmd[1]))
+
+        # -- ZMP distributor (eq. 10-12) ---------------------------------------------------
+        if in_ssp:
+            zp = est.feet[seg.stance][2]
+        else:
+            zp = 0.5 * (est.feet[0][2] + est.feet[1][2])
+        P3 = (czmp[0], czmp[1], zp)
+        ankles, F = [], []
+        for f in (0, 1):
+            R = est.feet_rot[f]
+            c = est.feet[f]
+            a = (c[0] - R[0, 0] * p.sole.offset_x + R[0, 2] * p.ankle_height,
+                 c[1] - R[1, 0] * p.sole.offset_x + R[1, 2] * p.ankle_height,
+                 c[2] - R[2, 0] * p.sole.offset_x + R[2, 2] * p.ankle_height)
+            ankles.append(a)
+            wr = s.ft_left if f == 0 else s.ft_right
+            fv = R @ wr.force
+            F.append((float(fv[0]), float(fv[1]), float(fv[2])))
+        if support == SUPPORT_LEFT:
+            alpha = 0.0
+        elif support == SUPPORT_RIGHT:
+            alpha = 1.0
+        else:
+            alpha = distribution_ratio(czmp, est.feet[0], est.feet[1])
+        tau_w = distribute(P3, ankles[0], F[0], ankles[1], F[1], alpha)
+
+        cmd = JointCommands(np.full(N_JOINTS, int(JointMode.IMPEDANCE)), q_des,
+                            np.zeros(N_JOINTS) if self._q_des_prev is None else (q_des - self._q_des_prev) / self.dt,
+                            self._kp0.copy(), self._kd0.copy(), np.zeros(N_JOINTS))
+        self._q_des_prev = q_des
+        ankle_tau = [0.0] * 4
+        lim = (p.servo.ankle_pitch_limit, p.servo.ankle_roll_limit)
+        for f in (0, 1):
+            ip, ir = _ANKLE[f]
+            if in_ssp and f == seg.swing:
+                cmd.kp[ip] = cmd.kp[ir] = p.servo.swing_ankle_kp
+                cmd.kd[ip] = cmd.kd[ir] = p.servo.swing_ankle_kd
+                cmd.qd_des[ip] = cmd.qd_des[ir] = 0.0
+                continue
+            tf = to_foot_frame(tau_w[f], est.feet_rot[f])
+            tf = limit_to_sole(tf, F[f][2], self._sole_x, self._sole_y)
+            tp, tr = ankle_joint_torques(tf, float(s.q[ir]))
+            tp = min(lim[0], max(-lim[0], tp))
+            tr = min(lim[1], max(-lim[1], tr))
+            cmd.tau_ff[ip], cmd.tau_ff[ir] = tp, tr
+            cmd.qd_des[ip] = cmd.qd_des[ir] = 0.0
+            ankle_tau[2 * f], ankle_tau[2 * f + 1] = tp, tr
+
+        self._fill_telemetry(t, k, seg, support, est, out, czmp_raw, czmp, dP, alpha, ankle_tau)
+        return cmd
+
+    # ----------------------------------------------------------------------------------
+    def _handle_intent(self, t: float, intent: OperatorIntent, est: Estimate) -> None:
+        plan = self.plan
+        seg = plan.segments[plan.index_at(t, self.k)]
+        if intent.gait == Gait.WALK and self._prev_gait != Gait.WALK:
+            self._walk_requested = True
+        self._prev_gait = intent.gait
+        if intent.stop:
+            self._stop_requested = True
+        if self._walk_requested and seg.phase == Phase.STAND:
+            self._walk_requested = False
+            self._stop_requested = False
+            gp = self.p.gait
+            if intent.step_time is not None or intent.step_width is not None:
+                from dataclasses import replace
+                gp = replace(gp, step_time=intent.step_time or gp.step_time,
+                             step_width=intent.step_width or gp.step_width)
+            feet = (est.feet[0][:2], est.feet[1][:2])
+            first = RIGHT if intent.first_swing is None else intent.first_swing
+            self.plan = FootstepPlan.walk(self.w, gp, feet, t, intent.steps, intent.step_length, first)
+            self.k = 0
+            self.steps_completed = 0
+        elif self._stop_requested and seg.phase in (Phase.START, Phase.STEP):
+            self._stop_requested = False
+            plan.request_stop(plan.index_at(t, self.k))
+        elif self._stop_requested and seg.phase in (Phase.STAND, Phase.STOP):
+            self._stop_requested = False
+
+    def _begin_step(self, k: int, t: float, est: Estimate) -> None:
+        seg = self.plan.segments[k]
+        self._step_base = (k, seg.t_end, seg.xi_eos, seg.target)
+        self._touchdown = False
+        self._late = 0.0
+        sw = seg.swing
+        self._lift_z = float(self._feet_hold[sw][2])
+        self.swing.start(t, tuple(float(v) for v in self._feet_hold[sw]), seg.ssp_time)
+
+    def _land(self, k: int, t: float, est: Estimate) -> None:
+        plan = self.plan
+        seg = plan.segments[k]
+        self._touchdown = True
+        # early touchdown: double support starts now and lasts to the planned step end
+        # (the timeline is kept); late touchdown was already held tick by tick
+        if t + self.p.gait.dsp_time > seg.t_end:
+            plan.shift_time_from(k, (t + self.p.gait.dsp_time) - seg.t_end)
+        sw = seg.swing
+        f = est.feet[sw]
+        ref = est.feet[est.ref_foot]
+        # hold the landed foot where it is, in the commanded frame
+        hr = self._feet_hold[est.ref_foot]
+        self._feet_hold[sw] = np.array((f[0] - ref[0] + hr[0], f[1] - ref[1] + hr[1], f[2] - ref[2] + hr[2]))
+        plan.rebase_after_landing(k, f[:2])
+        self.steps_completed += 1
+
+    def _adjust_step(self, k: int, t: float, est: Estimate, czmp, dP) -> None:
+        p = self.p
+        seg = self.plan.segments[k]
+        _, t_end0, xi_eos0, target0 = self._step_base
+        rem_td = seg.t_end - p.gait.dsp_time - t
+        if rem_td <= p.adjust.freeze_s:
+            return
+        adj = self.adjustor.solve(est.cp, czmp, dP, xi_eos0, t_end0 - t, p.gait.dsp_time,
+                                  t - seg.t_start, target0, est.feet[seg.stance][:2], seg.swing == LEFT)
+        if adj is None:
+            return
+        self.plan.adjust_step(k, adj.delta_xi, adj.delta_t)
+
+    def _fill_telemetry(self, t, k, seg, support, est: Estimate, out, czmp_raw, czmp, dP, alpha, ankle_tau):
+        tm = self.telemetry
+        tm.t = t
+        tm.phase = int(seg.phase)
+        tm.support = support
+        tm.step_index = k
+        tm.com = np.array(est.com)
+        tm.com_vel = np.array(est.com_vel)
+        tm.cp = np.array(est.cp)
+        tm.cp_ref = np.array(self._delay[0].cp)
+        tm.czmp_raw = np.array(czmp_raw)
+        tm.czmp = np.array(czmp)
+        tm.zmp = np.array(est.zmp)
+        tm.dp_czmp = np.array(dP)
+        tm.delta_xi_eos = np.array(seg.delta_xi)
+        tm.delta_t = seg.delta_t
+        tm.xi_eos = np.array(seg.xi_eos)
+        tm.foot_l = np.array(est.feet[0])
+        tm.foot_r = np.array(est.feet[1])
+        tm.foot_l_des = self._feet_cmd[0].copy()
+        tm.foot_r_des = self._feet_cmd[1].copy()
+        tm.ankle_tau_des = np.array(ankle_tau)
+        tm.zmp_alpha = alpha
+        tm.steps_completed = self.steps_completed
+
+    @property
+    def walking(self) -> bool:
+        if self.plan is None:
+            return False
+        return self.plan.segments[self.k].phase != Phase.STAND or self._walk_requested
+
+
+def _yaw(R) -> float:
+    return math.atan2(R[1, 0], R[0, 0])

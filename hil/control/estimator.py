@@ -1,0 +1,200 @@
+"""State estimation (appendix, eq. 20; DESIGN §1 step 4).
+
+- Contact per foot from the F/T normal force with hysteresis (on above `contact_on_n`,
+  off below `contact_off_n`).
+- The reference foot is the most loaded foot in contact (a newly loaded foot must have
+  been in contact `settle_s` first); it is assumed flat at its world position, which is
+  taken from kinematics at the moment it becomes the reference and held — so the anchor
+  never jumps at a support switch. The other foot follows kinematics.
+- Kinematic COM: the COM from joint encoders with the pelvis oriented so the reference
+  foot is flat (R_kin), then rotated about the measured ZMP by the orientation the IMU
+  measures beyond R_kin (eq. 20): P_com = P_zmp + R_gyro (P_com,kine - P_zmp),
+  R_gyro = R_imu R_kin^T.
+- Measured ZMP from both F/T sensors (each sole's CoP, force-weighted).
+- COM velocity from a Kalman filter on the LIP (state [x, x'], input the measured ZMP,
+  measurement the eq. 20 COM), steady-state gain computed with filterpy's Riccati
+  iteration at start-up, instead of a raw finite difference of eq. 20.
+- Measured CP by eq. 2.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import KalmanFilter
+
+from .kinematics import KinematicState
+from .types import SensorData, Wrench
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class EstimatorParams:
+    com_acc_noise: float = 5.0       # m/s^2, LIP model error (process noise)
+    com_meas_noise: float = 0.003    # m, eq. 20 COM noise
+    contact_on_n: float = 50.0
+    contact_off_n: float = 20.0
+    settle_s: float = 0.02
+    ft_height: float = 0.04          # m, F/T origin above the sole surface
+    ft_behind_sole_center: float = 0.02  # m, F/T origin behind the sole centre (sole x axis)
+
+
+def lip_matrices(w: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    ch, sh = math.cosh(w * dt), math.sinh(w * dt)
+    A = np.array([[ch, sh / w], [w * sh, ch]])
+    B = np.array([[1 - ch], [-w * sh]])
+    return A, B
+
+
+def steady_state_gain(w: float, dt: float, acc_noise: float, meas_noise: float) -> np.ndarray:
+    """Steady-state Kalman gain of the LIP filter, by iterating filterpy's filter."""
+    kf = KalmanFilter(dim_x=2, dim_z=1, dim_u=1)
+    kf.F, kf.B = lip_matrices(w, dt)
+    kf.H = np.array([[1.0, 0.0]])
+    kf.Q = Q_discrete_white_noise(2, dt=dt, var=acc_noise ** 2)
+    kf.R = np.array([[meas_noise ** 2]])
+    kf.P = np.eye(2)
+    K_prev = None
+    for _ in range(20000):
+        kf.predict(u=np.zeros(1))
+        kf.update(np.zeros(1))
+        if K_prev is not None and np.max(np.abs(kf.K - K_prev)) < 1e-12:
+            break
+        K_prev = kf.K.copy()
+    return kf.K[:, 0].copy()
+
+
+def sole_cop(wr: Wrench, d: float) -> tuple[float, float, float]:
+    """(x, y, F_z) of one sole's CoP in its sole frame from its F/T wrench."""
+    f, t = wr.force, wr.torque
+    fz = float(f[2])
+    if fz <= 1.0:
+        return 0.0, 0.0, 0.0
+    return (-float(t[1]) - float(f[0]) * d) / fz, (float(t[0]) - float(f[1]) * d) / fz, fz
+
+
+@dataclass
+class Estimate:
+    com: tuple[float, float, float]
+    com_vel: tuple[float, float]
+    cp: tuple[float, float]
+    zmp: tuple[float, float]
+    fz: tuple[float, float]             # normal force per foot
+    contact: tuple[bool, bool]
+    ref_foot: int
+    feet: tuple[Vec3, Vec3]              # sole centres, world
+    feet_rot: tuple[np.ndarray, np.ndarray]  # sole rotations, world
+    pelvis_rot: np.ndarray               # R_imu
+    com_kine: tuple[float, float, float]
+
+
+def _quat_to_rot(q) -> np.ndarray:
+    w, x, y, z = (float(v) for v in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z) or 1.0
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+class StateEstimator:
+    def __init__(self, w: float, dt: float, params: EstimatorParams, feet0: tuple[Vec3, Vec3]):
+        self.w, self.dt, self.p = w, dt, params
+        self.A, B = lip_matrices(w, dt)
+        self.B = B[:, 0]
+        self.K = steady_state_gain(w, dt, params.com_acc_noise, params.com_meas_noise)
+        self.contact = [True, True]
+        self.contact_since = [0.0, 0.0]
+        self.ref = 0
+        self.ref_pos: Vec3 = feet0[0]
+        self.feet0 = feet0
+        self.x = None  # per axis [pos, vel]
+        self.last_zmp = (0.0, 0.0)
+
+    def reset(self, feet: tuple[Vec3, Vec3], ref: int = 0) -> None:
+        self.ref, self.ref_pos = ref, feet[ref]
+        self.x = None
+
+    def update(self, s: SensorData, kin: KinematicState) -> Estimate:
+        p = self.p
+        fts = (s.ft_left, s.ft_right)
+        fz = (float(fts[0].force[2]), float(fts[1].force[2]))
+        for k in (0, 1):
+            if self.contact[k]:
+                if fz[k] < p.contact_off_n:
+                    self.contact[k] = False
+            elif fz[k] > p.contact_on_n:
+                self.contact[k] = True
+                self.contact_since[k] = s.t
+        R_imu = _quat_to_rot(s.imu.quat_wxyz)
+        # kinematic pelvis orientation: the reference sole flat, yaw from the IMU
+        R_ref_b = kin.foot_rot[self.ref]
+        yaw = math.atan2(R_imu[1, 0], R_imu[0, 0])
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+        R_kin = Rz @ R_ref_b.T
+        ref_b = kin.foot_pos[self.ref]
+        pelvis = np.array(self.ref_pos) - R_kin @ ref_b
+        feet = [None, None]
+        feet[self.ref] = self.ref_pos
+        o = 1 - self.ref
+        fo = pelvis + R_kin @ kin.foot_pos[o]
+        feet[o] = (float(fo[0]), float(fo[1]), float(fo[2]))
+        # switch the reference to the most loaded settled foot (its kinematic position
+        # becomes its held world position: no jump of the anchor)
+        if (self.contact[o] and fz[o] > fz[self.ref] and s.t - self.contact_since[o] >= p.settle_s) \
+                or not self.contact[self.ref] and self.contact[o]:
+            self.ref, self.ref_pos = o, feet[o]
+            R_kin = Rz @ kin.foot_rot[o].T
+            pelvis = np.array(self.ref_pos) - R_kin @ kin.foot_pos[o]
+        feet_rot = (R_kin @ kin.foot_rot[0], R_kin @ kin.foot_rot[1])
+        com_k = pelvis + R_kin @ kin.com
+        # measured ZMP from both soles
+        zx = zy = ztot = 0.0
+        zz = 0.0
+        for k in (0, 1):
+            cx, cy_, f = sole_cop(fts[k], p.ft_height)
+            cx -= p.ft_behind_sole_center      # relative to the sole centre
+            if f > 0.0:
+                R = feet_rot[k]
+                wx = feet[k][0] + R[0, 0] * cx + R[0, 1] * cy_
+                wy = feet[k][1] + R[1, 0] * cx + R[1, 1] * cy_
+                zx += f * wx
+                zy += f * wy
+                zz += f * feet[k][2]
+                ztot += f
+        loaded = ztot > p.contact_on_n
+        if loaded:
+            zmp = (zx / ztot, zy / ztot)
+            zmp_z = zz / ztot
+            # eq. 20: rotate the kinematic COM about the measured ZMP by R_gyro
+            Rg = R_imu @ R_kin.T
+            r = com_k - np.array((zmp[0], zmp[1], zmp_z))
+            com = np.array((zmp[0], zmp[1], zmp_z)) + Rg @ r
+        else:
+            com = com_k
+            zmp = (float(com[0]), float(com[1]))
+        comt = (float(com[0]), float(com[1]), float(com[2]))
+        # Kalman filter on the LIP (steady-state gain)
+        if self.x is None:
+            self.x = [[comt[0], 0.0], [comt[1], 0.0]]
+        A, B, K = self.A, self.B, self.K
+        u = zmp if loaded else (comt[0], comt[1])
+        vel = [0.0, 0.0]
+        for a in (0, 1):
+            x0, v0 = self.x[a]
+            xp = A[0, 0] * x0 + A[0, 1] * v0 + B[0] * u[a]
+            vp = A[1, 0] * x0 + A[1, 1] * v0 + B[1] * u[a]
+            r_ = comt[a] - xp
+            self.x[a] = [xp + K[0] * r_, vp + K[1] * r_]
+            vel[a] = self.x[a][1]
+        w = self.w
+        pos = (self.x[0][0], self.x[1][0])
+        cp = (pos[0] + vel[0] / w, pos[1] + vel[1] / w)
+        self.last_zmp = zmp
+        return Estimate((pos[0], pos[1], comt[2]), (vel[0], vel[1]), cp, zmp, fz,
+                        (self.contact[0], self.contact[1]), self.ref, (feet[0], feet[1]), feet_rot,
+                        R_imu, (float(com_k[0]), float(com_k[1]), float(com_k[2])))

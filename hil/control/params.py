@@ -1,0 +1,49 @@
+"""Typed parameters of the control core (loaded and validated by hil.config)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .estimator import EstimatorParams
+from .footsteps import GaitParams
+from .step_adjustment import AdjustorLimits
+from .support_polygon import SoleGeometry
+
+
+@dataclass(frozen=True)
+class ServoGains:
+    kp: float = 5000.0          # N*m/rad, hip pitch/roll and knee
+    kd: float = 40.0            # N*m*s/rad
+    yaw_kp: float = 1500.0
+    yaw_kd: float = 15.0
+    swing_ankle_kp: float = 60.0   # N*m/rad, swing foot held flat
+    swing_ankle_kd: float = 3.0
+    ankle_pitch_limit: float = 150.0  # N*m
+    ankle_roll_limit: float = 100.0
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    robot_model: str
+    rate_hz: float = 500.0
+    com_height: float = 0.90            # m, LIP height z_c
+    dT_cpt: float = 0.10                # s, CPT time gap (eq. 5)
+    dT_min: float = 0.05                # s, CPS clamp
+    kf: float = 0.3                     # eq. 7 (normalised)
+    com_k_per_m: float = 45.0           # eq. 8, identified
+    com_c_per_m: float = 1.4
+    polygon_margin: float = 0.01        # m
+    swing_height: float = 0.05          # m
+    landing_depth: float = 0.01         # m
+    max_late_touchdown: float = 0.15    # s
+    ankle_height: float = 0.08          # m, ankle axis above the sole surface
+    use_step_time: bool = True
+    use_step_position: bool = True
+    gait: GaitParams = field(default_factory=GaitParams)
+    adjust: AdjustorLimits = field(default_factory=AdjustorLimits)
+    estimator: EstimatorParams = field(default_factory=EstimatorParams)
+    sole: SoleGeometry = field(default_factory=SoleGeometry)
+    servo: ServoGains = field(default_factory=ServoGains)
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate_hz

@@ -1,0 +1,125 @@
+"""Landing position adjustor (IV-B, eq. 13-15) and step time adjustor (IV-C, eq. 16-19).
+
+eq. 13  xi_eos = e^{omega dT} xi + (1 - e^{omega dT}) P_cZMP
+eq. 14  d xi_eos = (1 - e^{omega dT}) dP_cZMP
+eq. 17  d xi_eos = (xi - P^proj) omega e^{omega dT} d(dT) + (1 - e^{omega dT}) dP_cZMP
+eq. 18  d(dT) from eq. 17 with d xi_eos = 0 (no position change)
+
+The functions below are the paper's partial derivatives. The adjustor that runs on the
+robot (`StepAdjustor.solve`) solves eq. 13 itself instead of integrating the
+derivatives (eq. 15, 19): while the cZMP is projected it asks "with the ZMP held at the
+projected cZMP, where does the CP end this step?" and answers with
+  1. the step time first (IV-D: the paper gives priority to keeping the position),
+     the remaining time dT' minimising |xi_eos(dT') - xi_eos_plan| within the
+     minimum-step-time and maximum-delay limits (the rule that a step whose remaining
+     time is below the minimum cannot be shortened included);
+  2. the landing position for what time could not absorb:
+     Delta xi_eos = xi_eos(dT') - xi_eos_plan, clamped to the foot's kinematic range
+     (with the no-leg-crossing limit).
+Deviation from the paper, and why: eq. 15/19 integrate first-order increments with an
+unstated time scale; their sum drifts from eq. 13 for the large projections of a 30-45 Ns
+push, while the exact solve is the quantity the increments approximate (and reduces to
+eq. 14/18 for small dP, which the tests check). The results are held while the cZMP
+is inside the polygon (dP = 0 => no further change, as the integrals), reset at step start,
+and frozen `freeze_s` before touchdown.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+Point = tuple[float, float]
+
+
+def xi_eos_from(xi: Point, P: Point, w: float, dT: float) -> Point:
+    """Eq. 13."""
+    e = math.exp(w * dT)
+    return (e * xi[0] + (1 - e) * P[0], e * xi[1] + (1 - e) * P[1])
+
+
+def d_xi_eos_position(dP: Point, w: float, dT: float) -> Point:
+    """Eq. 14."""
+    g = 1 - math.exp(w * dT)
+    return (g * dP[0], g * dP[1])
+
+
+def d_xi_eos_time(xi: Point, P: Point, w: float, dT: float, d_dT: float) -> Point:
+    """First term of eq. 17: d xi_eos / d(dT) * d(dT)."""
+    g = w * math.exp(w * dT) * d_dT
+    return ((xi[0] - P[0]) * g, (xi[1] - P[1]) * g)
+
+
+def d_dT_for(xi: Point, P: Point, dP: Point, w: float, dT: float) -> float:
+    """Eq. 18: the change of dT that keeps xi_eos (eq. 17 = 0) for a projection dP."""
+    e = math.exp(w * dT)
+    a = (xi[0] - P[0], xi[1] - P[1])
+    n2 = a[0] * a[0] + a[1] * a[1]
+    if n2 < 1e-12:
+        return 0.0
+    return -(1 - e) / (w * e) * (a[0] * dP[0] + a[1] * dP[1]) / n2
+
+
+@dataclass(frozen=True)
+class AdjustorLimits:
+    min_step_time: float = 0.4        # s, single + double support of one step
+    min_remaining: float = 0.22       # s, swing time a step needs to land anywhere
+    max_delay: float = 0.3            # s, longest lengthening of a step
+    max_step_length: float = 0.35     # m, |landing x - stance x|
+    min_step_width: float = 0.16      # m, |landing y - stance y| (no leg crossing)
+    max_step_width: float = 0.45      # m
+    deadband: float = 0.01            # m, |dP_cZMP| below which nothing changes
+    freeze_s: float = 0.02            # s before touchdown
+
+
+@dataclass
+class Adjustment:
+    delta_t: float      # s, change of the step end (eq. 19)
+    delta_xi: Point     # m, change of the landing point / CP end-of-step (eq. 15)
+
+
+class StepAdjustor:
+    def __init__(self, w: float, limits: AdjustorLimits, use_time: bool = True, use_position: bool = True):
+        self.w, self.lim = w, limits
+        self.use_time, self.use_position = use_time, use_position
+
+    def clamp_landing(self, target: Point, stance: Point, swing_is_left: bool) -> Point:
+        lim = self.lim
+        dx = min(lim.max_step_length, max(-lim.max_step_length, target[0] - stance[0]))
+        dy = target[1] - stance[1]
+        if swing_is_left:
+            dy = min(lim.max_step_width, max(lim.min_step_width, dy))
+        else:
+            dy = max(-lim.max_step_width, min(-lim.min_step_width, dy))
+        return (stance[0] + dx, stance[1] + dy)
+
+    def solve(self, xi: Point, P: Point, dP: Point, xi_eos_plan: Point, dT_plan: float,
+              dsp_time: float, ssp_elapsed: float, landing_plan: Point, stance: Point,
+              swing_is_left: bool) -> Adjustment | None:
+        """`dT_plan`: remaining time to the (unadjusted) end of the step, DSP included.
+        Returns None when nothing is to change (dP inside the deadband)."""
+        if math.hypot(dP[0], dP[1]) <= self.lim.deadband:
+            return None
+        w, lim = self.w, self.lim
+        a = (xi[0] - P[0], xi[1] - P[1])
+        b = (xi_eos_plan[0] - P[0], xi_eos_plan[1] - P[1])
+        dT = dT_plan
+        if self.use_time:
+            r_plan = dT_plan - dsp_time                    # remaining single support
+            r_lo = max(lim.min_step_time - dsp_time - ssp_elapsed, lim.min_remaining)
+            r_lo = min(r_lo, r_plan)                        # a short remainder is never shortened
+            r_hi = r_plan + lim.max_delay
+            n2 = a[0] * a[0] + a[1] * a[1]
+            ab = a[0] * b[0] + a[1] * b[1]
+            if n2 > 1e-12 and ab > 0:
+                r = math.log(ab / n2) / w - dsp_time       # minimiser of |e^{w dT} a - b|
+            else:
+                r = r_lo if ab <= 0 else r_plan
+            r = min(r_hi, max(r_lo, r))
+            dT = r + dsp_time
+        d_xi = (0.0, 0.0)
+        if self.use_position:
+            pred = xi_eos_from(xi, P, w, dT)
+            want = (landing_plan[0] + pred[0] - xi_eos_plan[0], landing_plan[1] + pred[1] - xi_eos_plan[1])
+            got = self.clamp_landing(want, stance, swing_is_left)
+            d_xi = (got[0] - landing_plan[0], got[1] - landing_plan[1])
+        return Adjustment(dT - dT_plan, d_xi)

@@ -1,0 +1,84 @@
+"""Swing-foot trajectory: lift, travel, land; retargetable in flight.
+
+Every tick the horizontal motion is re-planned as a quintic from the current commanded
+position, velocity and acceleration to the (possibly adjusted) landing point with zero
+velocity and acceleration at the (possibly adjusted) touchdown time, so retargeting never
+jumps the velocity. The vertical motion rises to the clearance height and, in the last
+`descent_fraction` of the swing, descends to `landing_depth` below the expected ground
+(so a late touchdown keeps reaching down); after the planned touchdown time it keeps
+descending slowly until contact. Within `freeze_s` of touchdown the plan is not changed.
+"""
+from __future__ import annotations
+
+
+def _quintic(p0: float, v0: float, a0: float, p1: float, T: float) -> tuple[float, ...]:
+    """Coefficients c0..c5 of the quintic from (p0, v0, a0) to (p1, 0, 0) in time T."""
+    T2, T3 = T * T, T * T * T
+    d = p1 - p0
+    c3 = (20 * d - (12 * v0) * T - (3 * a0) * T2) / (2 * T3)
+    c4 = (-30 * d + (16 * v0) * T + (3 * a0) * T2) / (2 * T3 * T)
+    c5 = (12 * d - (6 * v0) * T - a0 * T2) / (2 * T3 * T2)
+    return (p0, v0, a0 / 2, c3, c4, c5)
+
+
+def _eval(c: tuple[float, ...], t: float) -> tuple[float, float, float]:
+    p = c[0] + t * (c[1] + t * (c[2] + t * (c[3] + t * (c[4] + t * c[5]))))
+    v = c[1] + t * (2 * c[2] + t * (3 * c[3] + t * (4 * c[4] + t * 5 * c[5])))
+    a = 2 * c[2] + t * (6 * c[3] + t * (12 * c[4] + t * 20 * c[5]))
+    return p, v, a
+
+
+class SwingTrajectory:
+    def __init__(self, height: float, landing_depth: float = 0.01, descent_fraction: float = 0.45,
+                 freeze_s: float = 0.02, late_descent_speed: float = 0.1, min_plan_time: float = 0.03):
+        self.height, self.depth, self.frac = height, landing_depth, descent_fraction
+        self.freeze, self.late_speed, self.min_T = freeze_s, late_descent_speed, min_plan_time
+        self.state = [[0.0, 0.0, 0.0] for _ in range(3)]  # per axis (p, v, a)
+        self.t = 0.0
+        self.duration = 0.0
+        self.lift_z = 0.0
+        self._coef = None
+        self._t0 = 0.0
+        self._T_xy = self._z_until = 0.0
+
+    def start(self, t: float, pos: tuple[float, float, float], duration: float) -> None:
+        self.state = [[pos[i], 0.0, 0.0] for i in range(3)]
+        self.t, self.duration, self.lift_z = t, duration, pos[2]
+        self._coef = None
+        self._t0 = t
+        self._T_xy = self._z_until = duration
+
+    def update(self, t: float, target: tuple[float, float], ground_z: float, t_touchdown: float,
+               dt: float) -> tuple[float, float, float]:
+        """Advance to time t + dt; returns the commanded foot position."""
+        rem = t_touchdown - t
+        st = self.state
+        if rem <= 0.0:
+            # late touchdown: hold x, y and keep reaching down slowly
+            for i in (0, 1):
+                st[i] = [st[i][0], 0.0, 0.0]
+            z = max(st[2][0] - self.late_speed * dt, ground_z - 0.06)
+            st[2] = [z, -self.late_speed, 0.0]
+            return (st[0][0], st[1][0], z)
+        T = max(rem, self.min_T)
+        if rem > self.freeze or self._coef is None:
+            coef = [_quintic(st[0][0], st[0][1], st[0][2], target[0], T),
+                    _quintic(st[1][0], st[1][1], st[1][2], target[1], T)]
+            descent = self.frac * self.duration
+            z_top = max(self.lift_z, ground_z) + self.height
+            if rem > descent:
+                coef.append(_quintic(st[2][0], st[2][1], st[2][2], z_top, max(rem - descent, self.min_T)))
+                self._z_until = rem - descent
+            else:
+                coef.append(_quintic(st[2][0], st[2][1], st[2][2], ground_z - self.depth, T))
+                self._z_until = T
+            self._coef, self._t0, self._T_xy = coef, t, T
+        tau = t + dt - self._t0
+        out = []
+        for i in range(3):
+            c = self._coef[i]
+            Tend = self._z_until if i == 2 else self._T_xy
+            p, v, a = _eval(c, min(tau, Tend)) if tau < Tend else (_eval(c, Tend)[0], 0.0, 0.0)
+            st[i] = [p, v, a]
+            out.append(p)
+        return (out[0], out[1], out[2])

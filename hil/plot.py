@@ -1,0 +1,245 @@
+"""Fig. 8 of Jeong et al. ("Simulation data plot") from our telemetry.
+
+For x (sagittal) and y (lateral): cZMP before and after the projection onto the
+support polygon, measured ZMP, measured and desired CP, feet; the projection
+amount dP_cZMP; the landing adjustment delta_xi_eos; and the step-time change
+delta_t (eq. 13-19). Pushes are marked with vertical lines.
+
+    hil plot LOGFILE -o FILE.png          # LOGFILE: an LCM log (lcm-logger / hil log)
+
+Uses matplotlib's Agg canvas directly (no pyplot, no global backend change), so
+it is safe in headless processes and threads.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from hil.control.types import Telemetry
+
+__all__ = ["Fig8Series", "plot_fig8", "series_from_log", "main"]
+
+_VEC = {"czmp_raw": 2, "czmp": 2, "zmp": 2, "cp": 2, "cp_ref": 2, "dp_czmp": 2,
+        "delta_xi_eos": 2, "foot_l": 3, "foot_r": 3}
+_OPT_VEC = {"foot_l_des": 3, "foot_r_des": 3}
+
+
+@dataclass
+class Fig8Series:
+    t: np.ndarray               # (N,) s
+    czmp_raw: np.ndarray        # (N, 2) m
+    czmp: np.ndarray            # (N, 2) m, projected
+    zmp: np.ndarray             # (N, 2) m, measured
+    cp: np.ndarray              # (N, 2) m, measured
+    cp_ref: np.ndarray          # (N, 2) m, desired
+    dp_czmp: np.ndarray         # (N, 2) m
+    delta_xi_eos: np.ndarray    # (N, 2) m
+    delta_t: np.ndarray         # (N,) s
+    foot_l: np.ndarray          # (N, 3) m, measured
+    foot_r: np.ndarray          # (N, 3) m, measured
+    push_times: np.ndarray = field(default_factory=lambda: np.zeros(0))  # s
+    foot_l_des: np.ndarray | None = None   # (N, 3) m, targets (optional)
+    foot_r_des: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        self.t = np.asarray(self.t, dtype=float).reshape(-1)
+        n = self.t.size
+        for name, k in {**_VEC, **_OPT_VEC}.items():
+            v = getattr(self, name)
+            if v is None:
+                continue
+            v = np.asarray(v, dtype=float)
+            if v.shape != (n, k):
+                raise ValueError(f"Fig8Series.{name}: expected shape ({n}, {k}), got {v.shape}")
+            setattr(self, name, v)
+        self.delta_t = np.asarray(self.delta_t, dtype=float).reshape(-1)
+        if self.delta_t.shape != (n,):
+            raise ValueError(f"Fig8Series.delta_t: expected shape ({n},), got {self.delta_t.shape}")
+        self.push_times = np.asarray(self.push_times, dtype=float).reshape(-1)
+
+    def __len__(self) -> int:
+        return int(self.t.size)
+
+    @classmethod
+    def from_telemetry(cls, samples: Iterable[Telemetry],
+                       push_times: Sequence[float] = ()) -> "Fig8Series":
+        """From the control core's Telemetry objects (direct mode / scenarios)."""
+        samples = list(samples)
+        cols: dict[str, list] = {k: [] for k in ("t", "delta_t", *_VEC, *_OPT_VEC)}
+        for s in samples:
+            for k in cols:
+                cols[k].append(getattr(s, k))
+
+        def arr(k: str, width: int | None) -> np.ndarray:
+            if not samples:
+                return np.zeros((0,) if width is None else (0, width))
+            return np.asarray(cols[k], dtype=float)
+
+        return cls(t=arr("t", None), delta_t=arr("delta_t", None),
+                   **{k: arr(k, w) for k, w in {**_VEC, **_OPT_VEC}.items()},
+                   push_times=np.asarray(push_times, dtype=float))
+
+    def window(self, t0: float | None = None, t1: float | None = None) -> "Fig8Series":
+        """The samples with t0 <= t <= t1."""
+        lo = -np.inf if t0 is None else t0
+        hi = np.inf if t1 is None else t1
+        m = (self.t >= lo) & (self.t <= hi)
+        kw = {k: getattr(self, k)[m] for k in ("t", "delta_t", *_VEC)}
+        for k in _OPT_VEC:
+            v = getattr(self, k)
+            kw[k] = None if v is None else v[m]
+        p = self.push_times
+        return Fig8Series(**kw, push_times=p[(p >= lo) & (p <= hi)])
+
+
+# ---------------------------------------------------------------- figure
+_C = {"czmp_raw": "#9e9e9e", "czmp": "#d62728", "zmp": "#9467bd", "cp": "#1f77b4",
+      "cp_ref": "#17becf", "foot_l": "#2ca02c", "foot_r": "#8c564b", "push": "#e377c2"}
+
+
+def plot_fig8(series: Fig8Series, path: str | Path, title: str = "Fig. 8: simulation data",
+              dpi: int = 110) -> Path:
+    """Draw the Fig. 8-style figure to ``path`` (PNG, or any format by suffix)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    s = series
+    if len(s) == 0:
+        raise ValueError("plot_fig8: the series is empty")
+    fig = Figure(figsize=(13, 11), dpi=dpi, layout="constrained")
+    FigureCanvasAgg(fig)
+    gs = fig.add_gridspec(4, 2, height_ratios=[2.2, 1, 1, 1])
+    ax_pos = [fig.add_subplot(gs[0, 0])]
+    ax_pos.append(fig.add_subplot(gs[0, 1], sharex=ax_pos[0]))
+    ax_dp = [fig.add_subplot(gs[1, j], sharex=ax_pos[0]) for j in range(2)]
+    ax_dx = [fig.add_subplot(gs[2, j], sharex=ax_pos[0]) for j in range(2)]
+    ax_dt = fig.add_subplot(gs[3, :], sharex=ax_pos[0])
+    t = s.t
+    for j, axis in enumerate("xy"):
+        a = ax_pos[j]
+        a.plot(t, s.foot_l[:, j], color=_C["foot_l"], lw=2.0, alpha=0.55, label="left foot")
+        a.plot(t, s.foot_r[:, j], color=_C["foot_r"], lw=2.0, alpha=0.55, label="right foot")
+        if s.foot_l_des is not None:
+            a.plot(t, s.foot_l_des[:, j], color=_C["foot_l"], lw=0.9, ls=":",
+                   label="left foot target")
+        if s.foot_r_des is not None:
+            a.plot(t, s.foot_r_des[:, j], color=_C["foot_r"], lw=0.9, ls=":",
+                   label="right foot target")
+        a.plot(t, s.czmp_raw[:, j], color=_C["czmp_raw"], lw=0.9, ls="--", label="cZMP (raw)")
+        a.plot(t, s.czmp[:, j], color=_C["czmp"], lw=1.3, label="cZMP (projected)")
+        a.plot(t, s.zmp[:, j], color=_C["zmp"], lw=0.9, alpha=0.8, label="ZMP (measured)")
+        a.plot(t, s.cp_ref[:, j], color=_C["cp_ref"], lw=1.0, ls="-.", label="CP (desired)")
+        a.plot(t, s.cp[:, j], color=_C["cp"], lw=1.4, label="CP (measured)")
+        a.set_title(f"{axis}: {'sagittal' if axis == 'x' else 'lateral'}")
+        a.set_ylabel(f"{axis} [m]")
+        ax_dp[j].plot(t, s.dp_czmp[:, j], color=_C["czmp"], lw=1.2)
+        ax_dp[j].set_ylabel(f"dP_cZMP,{axis} [m]")
+        ax_dx[j].plot(t, s.delta_xi_eos[:, j], color=_C["cp"], lw=1.2)
+        ax_dx[j].set_ylabel(f"Δξ_eos,{axis} [m]")
+    ax_dt.plot(t, s.delta_t, color="k", lw=1.2)
+    ax_dt.set_ylabel("Δt [s]")
+    ax_dt.set_xlabel("time [s]")
+    axes = [*ax_pos, *ax_dp, *ax_dx, ax_dt]
+    for a in axes:
+        a.grid(True, alpha=0.3)
+        for k, tp in enumerate(s.push_times):
+            a.axvline(tp, color=_C["push"], lw=1.2, ls="--",
+                      label="push" if (k == 0 and a is ax_pos[0]) else None)
+    ax_pos[0].legend(loc="upper left", fontsize=7, ncol=2, framealpha=0.8)
+    ax_pos[0].set_xlim(t[0], t[-1] if t[-1] > t[0] else t[0] + 1e-3)
+    fig.suptitle(title)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    return path
+
+
+# ---------------------------------------------------------------- logs
+def series_from_log(path: str | Path, channel: str | None = None) -> Fig8Series:
+    """Read controller_telemetry_t events (any channel unless ``channel`` is
+    given; recognised by fingerprint) from an LCM log. Push commands found in
+    the log (sim_command_t or operator_command_t "push") become push markers,
+    placed on the controller time axis through the log's receive timestamps."""
+    import lcm
+
+    from lcmtypes.hubo_lcm import controller_telemetry_t, operator_command_t, sim_command_t
+
+    fp_tel = controller_telemetry_t._get_packed_fingerprint()
+    fp_push = {sim_command_t._get_packed_fingerprint(): sim_command_t,
+               operator_command_t._get_packed_fingerprint(): operator_command_t}
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no such log file: {path}")
+    ev_ts, tel_t, push_ts = [], [], []
+    cols: dict[str, list] = {k: [] for k in ("delta_t", *_VEC, *_OPT_VEC)}
+    log = lcm.EventLog(str(path), "r")
+    try:
+        for ev in log:
+            head = ev.data[:8]
+            if head == fp_tel:
+                if channel is not None and ev.channel != channel:
+                    continue
+                try:
+                    m = controller_telemetry_t.decode(ev.data)
+                except Exception:
+                    continue
+                ev_ts.append(ev.timestamp)
+                tel_t.append(m.t)
+                for k in cols:
+                    cols[k].append(getattr(m, k))
+            elif head in fp_push:
+                try:
+                    m = fp_push[head].decode(ev.data)
+                except Exception:
+                    continue
+                if m.command == "push":
+                    push_ts.append(ev.timestamp)
+    finally:
+        log.close()
+    if not tel_t:
+        raise ValueError(f"{path}: no controller_telemetry_t messages"
+                         + (f" on channel {channel}" if channel else ""))
+    order = np.argsort(np.asarray(tel_t), kind="stable")
+    ts = np.asarray(ev_ts, dtype=float)[order]
+    t = np.asarray(tel_t, dtype=float)[order]
+    pushes = np.zeros(0)
+    if push_ts:
+        ts_sorted = np.argsort(ts, kind="stable")
+        pushes = np.interp(np.asarray(push_ts, dtype=float), ts[ts_sorted], t[ts_sorted])
+    kw = {k: np.asarray(v, dtype=float)[order] for k, v in cols.items()}
+    return Fig8Series(t=t, push_times=pushes, **kw)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="hil plot",
+                                 description="Plot a Fig. 8-style figure from an LCM log.")
+    ap.add_argument("logfile", help="LCM log file (from `hil log` / lcm-logger)")
+    ap.add_argument("-o", "--output", default=None, help="output image (default LOGFILE.png)")
+    ap.add_argument("--title", default=None)
+    ap.add_argument("--channel", default=None,
+                    help="only telemetry on this channel (default: any channel)")
+    ap.add_argument("--t0", type=float, default=None, help="start time [s]")
+    ap.add_argument("--t1", type=float, default=None, help="end time [s]")
+    args = ap.parse_args(argv)
+    try:
+        s = series_from_log(args.logfile, channel=args.channel)
+        if args.t0 is not None or args.t1 is not None:
+            s = s.window(args.t0, args.t1)
+        out = Path(args.output) if args.output else Path(args.logfile).with_suffix(".png")
+        title = args.title or f"Fig. 8: {Path(args.logfile).name}"
+        plot_fig8(s, out, title=title)
+    except (OSError, ValueError) as e:
+        print(f"hil plot: error: {e}", file=sys.stderr)
+        return 2
+    print(f"{out}: {len(s)} samples, t = {s.t[0]:.3f} .. {s.t[-1]:.3f} s, "
+          f"{len(s.push_times)} push(es)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -72,6 +72,33 @@ def render() -> str:
     return build_database().as_dbc_string().replace("\r\n", "\n")
 
 
+def frame_tables() -> str:
+    """Markdown field tables of every frame (the end of ``drivers/PROTOCOL.md``;
+    a test checks the document still contains exactly this text)."""
+    from fractions import Fraction
+    out = []
+    for f in p.FRAMES:
+        idtxt = {"estop": "0x000", "sync": "0x001"}.get(
+            f.kind, f"0x{p.frame_id(f.func, 0):03X} + node")
+        dest = "devices" if f.sender == "host" else "host"
+        out += [f"### `{f.kind}` — id {idtxt}, dlc {f.dlc}, {f.sender} → {dest}", "",
+                f"{f.comment}.", "",
+                "| field | bits | type | resolution | range | unit | note |",
+                "|---|---|---|---|---|---|---|"]
+        for x in f.fields:
+            typ = ("s" if x.signed else "u") + str(x.length)
+            if x.scale == 1.0:
+                res, rng = "1", f"{x.raw_min}..{x.raw_max}"
+            else:
+                res, rng = f"{Fraction(x.scale)}", f"{x.minimum:g} .. {x.maximum:g}"
+            note = x.comment + ("; " + ", ".join(f"{a}={b}" for a, b in x.choices)
+                                if x.choices else "")
+            out.append(f"| {x.name} | {x.start}..{x.start + x.length - 1} | {typ} | {res} "
+                       f"| {rng} | {x.unit} | {note} |")
+        out.append("")
+    return "\n".join(out) + "\n"
+
+
 def load() -> cantools.database.can.Database:
     """Load the committed DBC file."""
     return cantools.database.load_file(str(DBC_PATH), database_format="dbc")

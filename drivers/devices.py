@@ -53,6 +53,10 @@ class Device:
     def fresh(self) -> bool:
         return self.rx_mask == self.full_mask
 
+    @property
+    def saturated(self) -> bool:
+        return False
+
     def end_tick(self) -> None:
         if self.rx_mask == self.full_mask:
             self.age_ticks = 0
@@ -211,6 +215,10 @@ class Imu(Device):
         else:
             self.accel = np.array((v.x, v.y, v.z))
             self.saturation = (self.saturation & 0x0F) | (v.saturation << 4)
+
+    @property
+    def saturated(self) -> bool:
+        return bool(self.saturation)
 
     def data(self) -> ImuData:
         return ImuData(self.quat.copy(), self.gyro.copy(), self.accel.copy())

@@ -21,6 +21,7 @@ class DeviceHealth:
     stale_frames: int       # frames with an old counter, ignored
     duplicate_frames: int   # repeated frames of one tick, ignored
     decode_errors: int      # malformed frames (wrong dlc / key), ignored
+    saturated: bool = False  # sensor reports an axis at its range limit (F/T, IMU)
 
 
 @dataclass(frozen=True)

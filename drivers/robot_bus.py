@@ -284,7 +284,8 @@ class RobotBus:
     def health(self) -> BusHealth:
         devices = tuple(DeviceHealth(d.label, d.kind, d.spec.bus, d.node, d.age_ticks == 0
                                      and d.ever_fresh, d.age_ticks, d.missed_ticks,
-                                     d.stale_frames, d.duplicate_frames, d.decode_errors)
+                                     d.stale_frames, d.duplicate_frames, d.decode_errors,
+                                     d.saturated)
                         for d in self.devices)
         motors = tuple(MotorHealth(
             m.joint, JointMode(m.reported_mode) if m.reported_mode <= 2 else JointMode.OFF,

@@ -82,6 +82,7 @@ class WalkingController:
             kp[i] = kd[i] = 0.0
         self._kp0, self._kd0 = kp, kd
         self._q_des_prev: np.ndarray | None = None
+        self.debug = False
 
     # ----------------------------------------------------------------------------------
     def reset(self, s: SensorData) -> None:
@@ -111,6 +112,8 @@ class WalkingController:
         self._touchdown = False
         self._step_base = None
         self._late = 0.0
+        self._dz = 0.0
+        self._fdc_leak = math.exp(-self.dt / self.p.fdc_time_constant)
         self.initialized = True
         self.steps_completed = 0
         self._q_des_prev = None
@@ -128,6 +131,7 @@ class WalkingController:
         t = s.t
         kin = self.kin.measure(s.q)
         est = self.estimator.update(s, kin)
+        self._last_est = est
         if not all(math.isfinite(v) for v in est.cp + est.com):
             raise ControllerError("estimator produced a non-finite state")
         self._handle_intent(t, intent, est)
@@ -210,7 +214,22 @@ class WalkingController:
             self._feet_cmd[sw] = np.array(pos)
             self._feet_cmd[st] = hold[st]
         else:
-            self._feet_cmd[0], self._feet_cmd[1] = hold[0], hold[1]
+            self._feet_cmd[0], self._feet_cmd[1] = hold[0].copy(), hold[1].copy()
+        # foot force difference control (double support): the stiff position-controlled
+        # legs share the load by millimetres of height error, not by the COM position;
+        # adjust the feet heights so the measured normal forces split as the distributor's
+        # alpha asks (F_L = (1 - alpha) F, F_R = alpha F).
+        # In single support the offset decays smoothly (never jumps at lift-off).
+        if not in_ssp:
+            alpha_d = distribution_ratio(czmp, est.feet[0], est.feet[1])
+            ftot = max(0.0, est.fz[0]) + max(0.0, est.fz[1])
+            dF_des = (1.0 - 2.0 * alpha_d) * ftot
+            dF = max(0.0, est.fz[0]) - max(0.0, est.fz[1])
+            self._dz += self.dt * p.fdc_gain * (dF_des - dF)
+        self._dz *= self._fdc_leak
+        self._dz = min(p.fdc_max, max(-p.fdc_max, self._dz))
+        self._feet_cmd[0] = self._feet_cmd[0] + np.array((0.0, 0.0, -0.5 * self._dz))
+        self._feet_cmd[1] = self._feet_cmd[1] + np.array((0.0, 0.0, 0.5 * self._dz))
         zg = float(hold[seg.stance][2]) if in_ssp else 0.5 * float(hold[0][2] + hold[1][2])
         com_t = np.array((xu[0] + off[0], xu[1] + off[1], zg + p.com_height))
         q_des = self.kin.ik(com_t, (self._feet_cmd[0], self._feet_cmd[1]))
@@ -299,6 +318,8 @@ class WalkingController:
         self._touchdown = False
         self._late = 0.0
         sw = seg.swing
+        # the stance foot has settled flat: take its height from the estimate
+        self._feet_hold[seg.stance][2] = est.feet[seg.stance][2]
         self._lift_z = float(self._feet_hold[sw][2])
         self.swing.start(t, tuple(float(v) for v in self._feet_hold[sw]), seg.ssp_time)
 
@@ -315,7 +336,9 @@ class WalkingController:
         ref = est.feet[est.ref_foot]
         # hold the landed foot where it is, in the commanded frame
         hr = self._feet_hold[est.ref_foot]
-        self._feet_hold[sw] = np.array((f[0] - ref[0] + hr[0], f[1] - ref[1] + hr[1], f[2] - ref[2] + hr[2]))
+        self._feet_hold[sw] = np.array((f[0] - ref[0] + hr[0], f[1] - ref[1] + hr[1], f[2]))
+        if self.debug:
+            print(f"land k={k} t={t:.3f} target={seg.target} landed={f}")
         plan.rebase_after_landing(k, f[:2])
         self.steps_completed += 1
 
@@ -326,10 +349,17 @@ class WalkingController:
         rem_td = seg.t_end - p.gait.dsp_time - t
         if rem_td <= p.adjust.freeze_s:
             return
+        # a projection with a small CP error is the nominal hand-over of the cZMP between
+        # the feet (the CPS runs dT_CPT ahead), not a disturbance
+        ref = self._delay[0].cp
+        if math.hypot(est.cp[0] - ref[0], est.cp[1] - ref[1]) < p.adjust.cp_error_threshold:
+            return
         adj = self.adjustor.solve(est.cp, czmp, dP, xi_eos0, t_end0 - t, p.gait.dsp_time,
                                   t - seg.t_start, target0, est.feet[seg.stance][:2], seg.swing == LEFT)
         if adj is None:
             return
+        if self.debug:
+            print(f"adj k={k} t={t:.3f} cp={est.cp} czmp={czmp} dP={dP} dxi={adj.delta_xi} dt={adj.delta_t:.3f} rem={t_end0 - t:.3f}")
         self.plan.adjust_step(k, adj.delta_xi, adj.delta_t)
 
     def _fill_telemetry(self, t, k, seg, support, est: Estimate, out, czmp_raw, czmp, dP, alpha, ankle_tau):

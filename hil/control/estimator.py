@@ -141,17 +141,21 @@ class StateEstimator:
         feet = [None, None]
         feet[self.ref] = self.ref_pos
         o = 1 - self.ref
-        fo = pelvis + R_kin @ kin.foot_pos[o]
+        # the other foot relative to the reference foot, rotated by the measured pelvis
+        # orientation (robust to the reference sole rolling on an edge)
+        fo = np.array(self.ref_pos) + R_imu @ (kin.foot_pos[o] - ref_b)
         feet[o] = (float(fo[0]), float(fo[1]), float(fo[2]))
         # switch the reference to the most loaded settled foot (its kinematic position
         # becomes its held world position: no jump of the anchor)
+        com_k = pelvis + R_kin @ kin.com
         if (self.contact[o] and fz[o] > fz[self.ref] and s.t - self.contact_since[o] >= p.settle_s) \
                 or not self.contact[self.ref] and self.contact[o]:
             self.ref, self.ref_pos = o, feet[o]
             R_kin = Rz @ kin.foot_rot[o].T
             pelvis = np.array(self.ref_pos) - R_kin @ kin.foot_pos[o]
-        feet_rot = (R_kin @ kin.foot_rot[0], R_kin @ kin.foot_rot[1])
-        com_k = pelvis + R_kin @ kin.com
+            com_k = pelvis + R_kin @ kin.com
+        feet_rot = [R_imu @ kin.foot_rot[0], R_imu @ kin.foot_rot[1]]
+        feet_rot[self.ref] = R_kin @ kin.foot_rot[self.ref]
         # measured ZMP from both soles
         zx = zy = ztot = 0.0
         zz = 0.0

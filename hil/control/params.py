@@ -36,6 +36,9 @@ class ControllerParams:
     landing_depth: float = 0.01         # m
     max_late_touchdown: float = 0.15    # s
     ankle_height: float = 0.08          # m, ankle axis above the sole surface
+    fdc_gain: float = 0.0005            # m/(N*s), foot force difference control
+    fdc_time_constant: float = 1.0      # s, leak of the height difference
+    fdc_max: float = 0.03               # m
     use_step_time: bool = True
     use_step_position: bool = True
     gait: GaitParams = field(default_factory=GaitParams)

@@ -68,6 +68,7 @@ class AdjustorLimits:
     min_step_width: float = 0.16      # m, |landing y - stance y| (no leg crossing)
     max_step_width: float = 0.45      # m
     deadband: float = 0.01            # m, |dP_cZMP| below which nothing changes
+    cp_error_threshold: float = 0.03  # m, |xi_m - xi_ref| below which nothing changes
     freeze_s: float = 0.02            # s before touchdown
 
 
@@ -101,6 +102,12 @@ class StepAdjustor:
             return None
         w, lim = self.w, self.lim
         a = (xi[0] - P[0], xi[1] - P[1])
+        if a[0] * dP[0] + a[1] * dP[1] >= 0.0:
+            # The projection only limits how fast the ZMP can *accelerate* a lagging CP
+            # towards its reference (eq. 18 would lengthen the step, d(dT) ~ +(xi-P).dP);
+            # CPT catches the CP up within the step. Only a projection against the
+            # direction the CP diverges in (a push: (xi - P).dP < 0) moves the step.
+            return None
         b = (xi_eos_plan[0] - P[0], xi_eos_plan[1] - P[1])
         dT = dT_plan
         if self.use_time:

@@ -220,7 +220,7 @@ def encode_motor_cmd(position: float, velocity: float, kp: float, kd: float,
     rkp = _fixed(f, "kp", kp, _KP_K, KP_MIN, KP_MAX)
     rkd = _fixed(f, "kd", kd, _KD_K, KD_MIN, KD_MAX)
     rt = _fixed(f, "torque_ff", torque_ff, _TFF_K, TFF_MIN, TFF_MAX)
-    raw = ((rp & 0xFFFF) | ((rv & 0xFFF) << 16) | (rkp << 28) | (rkd << 38)
+    raw = ((rp & 0xFFFF) | ((rv & 0xFFF) << 16) | (rkp << 28) | (rkd << 39)
            | ((rt & 0xFFF) << 48) | ((int(counter) & 0xF) << 60))
     return _U64.pack(raw)
 
@@ -230,8 +230,8 @@ def decode_motor_cmd(data: bytes) -> MotorCmd:
     (raw,) = _U64.unpack(data)
     return MotorCmd(_sext(raw & 0xFFFF, 16) / _POS_K,
                     _sext((raw >> 16) & 0xFFF, 12) / _CVEL_K,
-                    ((raw >> 28) & 0x3FF) / _KP_K,
-                    ((raw >> 38) & 0x3FF) / _KD_K,
+                    ((raw >> 28) & 0x7FF) / _KP_K,
+                    ((raw >> 39) & 0x1FF) / _KD_K,
                     _sext((raw >> 48) & 0xFFF, 12) / _TFF_K,
                     raw >> 60)
 

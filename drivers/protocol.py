@@ -172,9 +172,9 @@ ESTOP = FrameSpec("estop", Func.NMT, 2, (
 MOTOR_CMD = FrameSpec("motor_cmd", Func.MOTOR_CMD, 8, (
     FieldSpec("position", 0, 16, True, 2.0 ** -13, "rad", "desired position"),
     FieldSpec("velocity", 16, 12, True, 2.0 ** -7, "rad/s", "desired velocity"),
-    FieldSpec("kp", 28, 10, False, 2.0, "N*m/rad", "stiffness"),
-    FieldSpec("kd", 38, 10, False, 2.0 ** -4, "N*m*s/rad", "damping"),
-    FieldSpec("torque_ff", 48, 12, True, 2.0 ** -3, "N*m", "feed-forward torque"),
+    FieldSpec("kp", 28, 11, False, 4.0, "N*m/rad", "stiffness"),
+    FieldSpec("kd", 39, 9, False, 2.0 ** -2, "N*m*s/rad", "damping"),
+    FieldSpec("torque_ff", 48, 12, True, 2.0 ** -2, "N*m", "feed-forward torque"),
     _counter(60, 4),
 ), "host", "Impedance command: tau = kp (q_des - q) + kd (qd_des - qd) + tau_ff; "
            "counter = SYNC counter mod 16")
@@ -191,7 +191,7 @@ FT_TARE = FrameSpec("ft_tare", Func.FT_TARE, 2, (
 MOTOR_FB = FrameSpec("motor_fb", Func.MOTOR_FB, 8, (
     FieldSpec("position", 0, 16, True, 2.0 ** -13, "rad"),
     FieldSpec("velocity", 16, 16, True, 2.0 ** -10, "rad/s"),
-    FieldSpec("torque", 32, 16, True, 2.0 ** -7, "N*m", "measured torque"),
+    FieldSpec("torque", 32, 16, True, 2.0 ** -6, "N*m", "measured torque"),
     FieldSpec("status", 48, 8, comment="bits 0-1 mode, 2 fault, 3 timeout, "
                                        "4 torque limited, 5 command stale"),
     _counter(56),
@@ -208,12 +208,12 @@ MOTOR_STATUS = FrameSpec("motor_status", Func.MOTOR_STATUS, 7, (
              "7 bytes so a tick with a status frame stays within the bus budget")
 
 FT_FORCE = FrameSpec("ft_force", Func.FT_FORCE, 8, (
-    FieldSpec("fx", 0, 16, True, 2.0 ** -4, "N"),
-    FieldSpec("fy", 16, 16, True, 2.0 ** -4, "N"),
-    FieldSpec("fz", 32, 16, True, 2.0 ** -4, "N"),
+    FieldSpec("fx", 0, 16, True, 2.0 ** -3, "N"),
+    FieldSpec("fy", 16, 16, True, 2.0 ** -3, "N"),
+    FieldSpec("fz", 32, 16, True, 2.0 ** -3, "N"),
     FieldSpec("saturation", 48, 8, comment="bit i: axis i at its range limit"),
     _counter(56),
-), "device", "F/T force, sampled on SYNC; range +-2048 N, resolution 1/16 N")
+), "device", "F/T force, sampled on SYNC; range +-4096 N, resolution 1/8 N")
 FT_TORQUE = FrameSpec("ft_torque", Func.FT_TORQUE, 8, (
     FieldSpec("tx", 0, 16, True, 2.0 ** -7, "N*m"),
     FieldSpec("ty", 16, 16, True, 2.0 ** -7, "N*m"),

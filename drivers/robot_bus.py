@@ -222,6 +222,8 @@ class RobotBus:
                 break
             if self._can_select:
                 select.select(self._filenos, [], [], remaining)
+            else:
+                time.sleep(0)   # virtual bus: no fd to wait on; yield the GIL
         for io in ios:
             if io.missing > 0:
                 io.incomplete_ticks += 1

@@ -122,7 +122,7 @@ class LatencySpec:
 class DriverSpec:
     temperature_c: float = 35.0
     bus_voltage_v: float = 48.0
-    torque_limit_nm: float = 250.0
+    torque_limit_nm: float = 300.0   # |tau| at or above sets the TORQUE_LIMITED bit
 
 
 @dataclass(frozen=True)
@@ -244,6 +244,11 @@ class EmulatedMotor:
         return p.frame_id(p.Func.MOTOR_STATUS, self.spec.node), data
 
 
+# a saturated ("overloaded") F/T reads twice its range on every axis
+_OVERLOAD_FT = 2.0 * np.array([codec.VEC3_LIMITS["ft_force"][2]] * 3
+                              + [codec.VEC3_LIMITS["ft_torque"][2]] * 3)
+
+
 class EmulatedFt:
     """A six-axis F/T sensor: bias, noise, tare offset, codec quantisation."""
 
@@ -264,7 +269,7 @@ class EmulatedFt:
             self.tare_pending = False
         out = raw - self.offset
         if saturate:
-            out = out + np.array([4096.0] * 3 + [512.0] * 3)
+            out = out + _OVERLOAD_FT
         return out
 
 
@@ -277,6 +282,7 @@ class _BusSide:
     motors: list[EmulatedMotor]
     fts: list[EmulatedFt]
     has_imu: bool
+    cmd_ids: dict[int, tuple[str, Any]] = field(default_factory=dict)
     inbox: list[tuple[str, Any]] = field(default_factory=list)
     sync_count: int = 0              # SYNCs seen on this bus
     last_sync: int | None = None     # counter of the last SYNC
@@ -334,23 +340,23 @@ class CanEmulator:
                                        has_imu))
         self._motor_order = [m for s in self.sides for m in s.motors]
         self._stagger = {m.index: k for k, m in enumerate(self._motor_order)}
-        self._cmd_ids: dict[int, tuple[str, Any]] = {}
-        for m in self._motor_order:
-            node = m.spec.node
-            self._cmd_ids[p.frame_id(p.Func.MOTOR_CMD, node)] = ("cmd", m)
-            self._cmd_ids[p.frame_id(p.Func.MOTOR_MODE, node)] = ("mode", m)
-            self._cmd_ids[p.frame_id(p.Func.CLEAR_FAULT, node)] = ("clear", m)
-        for f in self.fts.values():
-            self._cmd_ids[p.frame_id(p.Func.FT_TARE, f.spec.node)] = ("tare", f)
+        for side in self.sides:          # a device hears only its own bus
+            for m in side.motors:
+                node = m.spec.node
+                side.cmd_ids[p.frame_id(p.Func.MOTOR_CMD, node)] = ("cmd", m)
+                side.cmd_ids[p.frame_id(p.Func.MOTOR_MODE, node)] = ("mode", m)
+                side.cmd_ids[p.frame_id(p.Func.CLEAR_FAULT, node)] = ("clear", m)
+            for f in side.fts:
+                side.cmd_ids[p.frame_id(p.Func.FT_TARE, f.spec.node)] = ("tare", f)
         self._imu_history: deque = deque(maxlen=64)
         self._delayed: list[tuple[int, _BusSide, int, bytes]] = []
         self._pending_counter: int | None = None
         self._pending_since = 0.0
-        self._fault_labels = self._check_fault_labels()
+        self._check_fault_labels()
         self._lockstep = self.cfg.clock == "lockstep"
-        self._applied = JointCommands.safe()
+        self.applied = JointCommands.safe()   # the last commands handed to the plant
 
-    def _check_fault_labels(self) -> set[str]:
+    def _check_fault_labels(self) -> None:
         labels = {d.label for d in self.bus_cfg.devices}
         f = self.cfg.faults
         for group in (f.silence, f.delay, f.saturate):
@@ -368,7 +374,6 @@ class CanEmulator:
             if e.kind not in ERROR_KINDS:
                 raise ValueError(f"fault error_frames: kind {e.kind!r} not one of "
                                  f"{', '.join(ERROR_KINDS)}")
-        return labels
 
     # ------------------------------------------------------------ receive
     def poll(self) -> bool:
@@ -404,7 +409,7 @@ class CanEmulator:
                 codec.decode_estop(data)
                 side.inbox.append(("estop", None))
             else:
-                entry = self._cmd_ids.get(arb)
+                entry = side.cmd_ids.get(arb)
                 if entry is None:
                     return                # a device not emulated on this bus
                 kind, dev = entry
@@ -487,7 +492,7 @@ class CanEmulator:
             c = m.cmd
             cmd.q_des[i], cmd.qd_des[i], cmd.kp[i], cmd.kd[i], cmd.tau_ff[i] = (
                 c.position, c.velocity, c.kp, c.kd, c.torque_ff)
-        self._applied = cmd
+        self.applied = cmd
         return cmd
 
     def _sample_all(self) -> None:
@@ -519,8 +524,8 @@ class CanEmulator:
                          np.array([1.0, *(0.5 * dtheta)]))
         quat /= np.linalg.norm(quat)
         if self.imu_spec is not None and self._active(self.cfg.faults.saturate, "imu", step):
-            gyro = gyro + 64.0
-            accel = accel + 256.0
+            gyro = gyro + 2.0 * codec.VEC3_LIMITS["imu_gyro"][2]
+            accel = accel + 2.0 * codec.VEC3_LIMITS["imu_accel"][2]
         self._imu_history.append((quat, gyro, accel))
 
     @staticmethod

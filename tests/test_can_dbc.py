@@ -173,7 +173,8 @@ def test_saturation_at_range_limits_equals_dbc_of_clipped(kind):
 
 def test_saturation_bits_flag_axes_at_limit():
     lim = codec.VEC3_LIMITS["ft_force"][2]
-    assert codec.saturation_bits("ft_force", 0.0, 3000.0, -5000.0) == 0b110
+    assert codec.saturation_bits("ft_force", 0.0, 5000.0, -5000.0) == 0b110
+    assert codec.saturation_bits("ft_force", 0.0, 3000.0, -3000.0) == 0
     assert codec.saturation_bits("ft_force", lim, 0.0, 0.0) == 0b001
     assert codec.saturation_bits("ft_torque", 1.0, 2.0, 3.0) == 0
 
@@ -181,9 +182,16 @@ def test_saturation_bits_flag_axes_at_limit():
 def test_stated_ranges_and_resolutions():
     """The figures PROTOCOL.md states."""
     f = {(k.kind, x.name): x for k in p.FRAMES for x in k.fields}
-    assert f[("ft_force", "fz")].scale == 1 / 16 and f[("ft_force", "fz")].minimum == -2048
+    assert f[("ft_force", "fz")].scale == 1 / 8 and f[("ft_force", "fz")].minimum == -4096
     assert f[("ft_torque", "tz")].scale == 1 / 128 and f[("ft_torque", "tz")].minimum == -256
     assert f[("motor_cmd", "position")].minimum == -4.0
+    # the controller's gains and the model's torque limits are representable exactly
+    for kp in (5000.0, 1500.0, 60.0):
+        assert f[("motor_cmd", "kp")].maximum >= kp and (kp / f[("motor_cmd", "kp")].scale) % 1 == 0
+    for kd in (40.0, 15.0, 3.0):
+        assert f[("motor_cmd", "kd")].maximum >= kd and (kd / f[("motor_cmd", "kd")].scale) % 1 == 0
+    assert f[("motor_cmd", "torque_ff")].minimum <= -300 and f[("motor_fb", "torque")].maximum >= 300
+    assert f[("motor_fb", "position")].maximum >= 2.4 and f[("motor_fb", "position")].minimum <= -1.8
     assert f[("motor_cmd", "counter")].length == 4
     assert sum(x.length for x in p.MOTOR_CMD.fields) == 64
 

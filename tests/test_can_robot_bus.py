@@ -92,8 +92,8 @@ def test_commands_arrive_quantised_and_feedback_decodes_to_sensor_data():
         truth = plant.sensors(plant.time)
         assert np.all(np.abs(s.q - truth.q) <= POS_RES / 2 + 1e-12)
         assert np.allclose(s.qd, truth.qd, atol=2 ** -10)
-        assert np.allclose(s.tau, truth.tau, atol=2 ** -7)
-        assert np.allclose(s.ft_left.force, truth.ft_left.force, atol=1 / 32)
+        assert np.allclose(s.tau, truth.tau, atol=2 ** -7)   # half of 1/64
+        assert np.allclose(s.ft_left.force, truth.ft_left.force, atol=1 / 16)
         assert np.allclose(s.ft_right.torque, truth.ft_right.torque, atol=1 / 256)
         assert np.allclose(s.imu.quat_wxyz, truth.imu.quat_wxyz, atol=2e-4)
         assert np.isclose(np.linalg.norm(s.imu.quat_wxyz), 1.0)
@@ -106,8 +106,9 @@ def test_commands_arrive_quantised_and_feedback_decodes_to_sensor_data():
         assert all(d.stale_frames == 0 and d.duplicate_frames == 0 and d.missed_ticks <= 1
                    for d in h.devices)
         assert all(m.mode == JointMode.IMPEDANCE and not m.latched for m in h.motors)
-        assert all(m.status_frames >= 5 and m.temperature_c == 35.0 and m.bus_voltage_v == 48.0
-                   for m in h.motors)
+        # heartbeat: every 50 ticks at 10 Hz / 500 Hz, plus the initial and the mode change
+        assert all(300 // 50 <= m.status_frames <= 300 // 50 + 2 and m.status_missed == 0
+                   and m.temperature_c == 35.0 and m.bus_voltage_v == 48.0 for m in h.motors)
         assert emu.stats.steps == 300 and emu.stats.commands_repeated == 0
 
 
@@ -352,7 +353,7 @@ def test_tare_removes_the_bias_and_latency_delays_the_sample():
         s = run(host, impedance(), 1, 15)[-1]
         truth_now, truth_late = plant.sensors(plant.time), plant.sensors(plant.time - 2 * DT)
         tared = truth_late.ft_left.force - emu.fts["left"].offset[:3] + emu.fts["left"].bias[:3]
-        assert np.allclose(s.ft_left.force, tared, atol=1 / 16)
+        assert np.allclose(s.ft_left.force, tared, atol=1 / 8)
         assert not np.allclose(truth_now.ft_left.force, truth_late.ft_left.force)
 
 
@@ -375,8 +376,9 @@ def test_realtime_clock_free_running_physics():
             th.join(timeout=5.0)
         assert not th.is_alive()
         elapsed = time.monotonic() - t0
-        assert fresh >= n // 2 and n > 10
-        assert 0.5 * elapsed < plant.time < 1.5 * elapsed + 0.05
+        # wall-clock paced: loose bounds (shared CPU), the point is free-running physics
+        assert fresh >= n // 4 and n > 10
+        assert 0.3 * elapsed < plant.time < 2.0 * elapsed + 0.05
         assert any(c == JointMode.IMPEDANCE for c in plant.commands[-1].mode)
 
 

@@ -1,0 +1,162 @@
+"""`hil` command line: scenarios, identification, and the HIL processes and tools.
+
+Bad arguments exit with status 2 and a message naming the option and its limit;
+a scenario exits 0 whether or not the robot survived.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+
+def _finite(name: str):
+    def conv(s: str) -> float:
+        try:
+            v = float(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {s!r}") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{name} must be finite, got {s!r}")
+        return v
+    return conv
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--payload-kg", type=_finite("--payload-kg"), default=0.0,
+                   help="extra mass on the upper body, unknown to the controller (0-40 kg)")
+    p.add_argument("--noise-scale", type=_finite("--noise-scale"), default=0.0,
+                   help="multiplies the configured sensor noise (0 = ideal sensors)")
+    p.add_argument("--plot", metavar="FILE.png")
+    p.add_argument("--config", metavar="CONTROLLER.toml", help="controller configuration")
+    p.add_argument("--json", action="store_true", help="last stdout line is one JSON object")
+
+
+def _ablation(p: argparse.ArgumentParser) -> None:
+    from .scenarios import ABLATIONS
+    p.add_argument("--ablation", choices=ABLATIONS, default="none")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="hil", description="Capture-point HIL walking controller")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    sc = sub.add_parser("scenario", help="run a direct-mode scenario").add_subparsers(dest="scenario", required=True)
+    s = sc.add_parser("stand")
+    s.add_argument("--duration", type=_finite("--duration"), default=10.0)
+    s.add_argument("--push-impulse", type=_finite("--push-impulse"), default=0.0)
+    s.add_argument("--push-direction", choices=["left", "right", "forward", "backward"], default="forward")
+    s.add_argument("--push-duration", type=_finite("--push-duration"), default=0.1)
+    _common(s)
+    w = sc.add_parser("walk")
+    w.add_argument("--steps", type=int, required=True)
+    w.add_argument("--step-length", type=_finite("--step-length"), default=0.0)
+    w.add_argument("--step-width", type=_finite("--step-width"), default=None)
+    w.add_argument("--step-time", type=_finite("--step-time"), default=None)
+    _common(w)
+    pu = sc.add_parser("push")
+    pu.add_argument("--direction", choices=["left", "right", "forward", "backward"], required=True)
+    pu.add_argument("--impulse", type=_finite("--impulse"), required=True)
+    pu.add_argument("--push-duration", type=_finite("--push-duration"), default=0.1)
+    pu.add_argument("--phase", type=_finite("--phase"), default=0.5)
+    pu.add_argument("--inward", action="store_true")
+    pu.add_argument("--steps", type=int, default=12)
+    _ablation(pu)
+    _common(pu)
+    te = sc.add_parser("terrain")
+    te.add_argument("--block-height", type=_finite("--block-height"), required=True)
+    te.add_argument("--steps", type=int, required=True)
+    te.add_argument("--step-length", type=_finite("--step-length"), default=0.15)
+    _ablation(te)
+    _common(te)
+
+    idf = sub.add_parser("identify", help="system identification").add_subparsers(dest="what", required=True)
+    cm = idf.add_parser("com-model", help="fit eq. 8 to a sinusoidal COM excitation")
+    cm.add_argument("--amplitude", type=_finite("--amplitude"), default=0.01)
+    cm.add_argument("--freqs", type=str, default="0.3,0.5,0.8,1.0,1.3,1.7,2.2,3.0")
+    cm.add_argument("--json", action="store_true")
+
+    for name, helptext in (("bus-load", "CAN bus load per bus"), ("sim", "fake robot on the CAN bus"),
+                           ("controller", "the fixed-rate controller process"), ("cmd", "one-shot operator command"),
+                           ("console", "interactive operator console"), ("spy", "lcm-spy with the project types"),
+                           ("log", "record an LCM log"), ("plot", "Fig. 8 plot from an LCM log"),
+                           ("netns", "run a command in a private network namespace")):
+        pp = sub.add_parser(name, help=helptext, add_help=False)
+        pp.add_argument("args", nargs=argparse.REMAINDER)
+    return ap
+
+
+def _passthrough(cmd: str, args: list[str]) -> int:
+    if cmd == "bus-load":
+        from drivers.bus_load import main
+    elif cmd == "sim":
+        from sim_target.hil_sim import main
+    elif cmd == "controller":
+        from hil.controller_process import main
+    elif cmd == "cmd":
+        from hil.operator import cmd_main as main
+    elif cmd == "console":
+        from hil.operator import console_main as main
+    elif cmd == "spy":
+        from hil.monitoring import spy_main as main
+    elif cmd == "log":
+        from hil.monitoring import log_main as main
+    elif cmd == "plot":
+        from hil.plot import main
+    elif cmd == "netns":
+        from hil.netns import main
+    else:  # pragma: no cover
+        raise SystemExit(f"unknown command {cmd}")
+    return int(main(args) or 0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ap = build_parser()
+    a = ap.parse_args(argv)
+    if hasattr(a, "args"):
+        return _passthrough(a.cmd, a.args)
+    try:
+        if a.cmd == "scenario":
+            return _scenario(a)
+        if a.cmd == "identify":
+            from .identify import identify_com_model
+            freqs = [float(f) for f in a.freqs.split(",")]
+            res = identify_com_model(a.amplitude, freqs)
+            print(res.report())
+            if a.json:
+                print(json.dumps(res.to_json()))
+            return 0
+    except ValueError as e:
+        print(f"hil: error: {e}", file=sys.stderr)
+        return 2
+    return 2
+
+
+def _scenario(a) -> int:
+    from . import scenarios as S
+    opts = S.ScenarioOptions(seed=a.seed, payload_kg=a.payload_kg, noise_scale=a.noise_scale, plot=a.plot,
+                             config=a.config, ablation=getattr(a, "ablation", "none"))
+    if a.scenario == "stand":
+        res = S.run_stand(a.duration, a.push_impulse, a.push_direction, a.push_duration, opts)
+    elif a.scenario == "walk":
+        res = S.run_walk(a.steps, a.step_length, a.step_width, a.step_time, opts)
+    elif a.scenario == "push":
+        res = S.run_push(a.direction, a.impulse, a.push_duration, a.phase, a.inward, a.steps, opts)
+    else:
+        res = S.run_terrain(a.block_height, a.steps, a.step_length, opts)
+    d = res.to_json()
+    word = "survived" if res.survived else f"FELL ({res.reason})"
+    print(f"{res.scenario}: {word}; steps {res.steps_completed}, distance {res.distance_m:.2f} m, "
+          f"max CP error {res.max_cp_error_m:.3f} m, sim {res.sim_time_s:.1f} s in {res.wall_time_s:.1f} s wall")
+    if a.plot:
+        print(f"plot written to {a.plot}")
+    if a.json:
+        print(json.dumps(d))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

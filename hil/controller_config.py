@@ -44,6 +44,7 @@ LIMITS = {
     "estimator.contact_on_n": (5.0, 500.0),
     "estimator.contact_off_n": (1.0, 500.0),
     "estimator.settle_s": (0.0, 0.2),
+    "estimator.switch_margin": (0.0, 0.9),
     "estimator.ft_height": (0.0, 0.2),
     "estimator.ft_behind_sole_center": (-0.1, 0.1),
     "sole.length": (0.1, 0.4),

@@ -3,7 +3,8 @@
 - Contact per foot from the F/T normal force with hysteresis (on above `contact_on_n`,
   off below `contact_off_n`).
 - The reference foot is the most loaded foot in contact (a newly loaded foot must have
-  been in contact `settle_s` first); it is assumed flat at its world position, which is
+  been in contact `settle_s` first and carry `switch_margin` of the load more: without
+  that hysteresis the anchor flips with every load oscillation in double support); it is assumed flat at its world position, which is
   taken from kinematics at the moment it becomes the reference and held — so the anchor
   never jumps at a support switch. The other foot follows kinematics.
 - Kinematic COM: the COM from joint encoders with the pelvis oriented so the reference
@@ -38,7 +39,9 @@ class EstimatorParams:
     contact_on_n: float = 50.0
     contact_off_n: float = 20.0
     settle_s: float = 0.02
+    switch_margin: float = 0.3       # the other foot must carry this fraction of the load more
     ft_height: float = 0.04          # m, F/T origin above the sole surface
+    zmp_pivot: bool = False          # eq. 20 pivot: measured ZMP (True) or reference sole (False)
     ft_behind_sole_center: float = 0.02  # m, F/T origin behind the sole centre (sole x axis)
 
 
@@ -148,7 +151,8 @@ class StateEstimator:
         # switch the reference to the most loaded settled foot (its kinematic position
         # becomes its held world position: no jump of the anchor)
         com_k = pelvis + R_kin @ kin.com
-        if (self.contact[o] and fz[o] > fz[self.ref] and s.t - self.contact_since[o] >= p.settle_s) \
+        if (self.contact[o] and fz[o] > fz[self.ref] + p.switch_margin * (fz[o] + fz[self.ref])
+                and s.t - self.contact_since[o] >= p.settle_s) \
                 or not self.contact[self.ref] and self.contact[o]:
             self.ref, self.ref_pos = o, feet[o]
             R_kin = Rz @ kin.foot_rot[o].T
@@ -171,16 +175,23 @@ class StateEstimator:
                 zz += f * feet[k][2]
                 ztot += f
         loaded = ztot > p.contact_on_n
+        zmp_z = 0.0
         if loaded:
             zmp = (zx / ztot, zy / ztot)
             zmp_z = zz / ztot
-            # eq. 20: rotate the kinematic COM about the measured ZMP by R_gyro
-            Rg = R_imu @ R_kin.T
-            r = com_k - np.array((zmp[0], zmp[1], zmp_z))
-            com = np.array((zmp[0], zmp[1], zmp_z)) + Rg @ r
         else:
-            com = com_k
-            zmp = (float(com[0]), float(com[1]))
+            zmp = (float(com_k[0]), float(com_k[1]))
+        if p.zmp_pivot:
+            # eq. 20 as printed: the kinematic COM rotated about the measured ZMP by R_gyro
+            Rg = R_imu @ R_kin.T
+            piv = np.array((zmp[0], zmp[1], zmp_z)) if loaded else com_k
+            com = piv + Rg @ (com_k - piv)
+        else:
+            # eq. 20 with the pivot at the reference sole: COM = P_ref + R_imu (COM_b - P_ref,b)
+            # (= R_gyro applied to the kinematic COM about the reference sole). Identical
+            # for a flat sole; continuous when the reference switches to a foot that is
+            # not yet flat, where the ZMP pivot jumps the estimate by tilt x lever.
+            com = np.array(self.ref_pos) + R_imu @ (kin.com - kin.foot_pos[self.ref])
         comt = (float(com[0]), float(com[1]), float(com[2]))
         # Kalman filter on the LIP (steady-state gain)
         if self.x is None:

@@ -1,0 +1,71 @@
+"""Direct-mode scenarios (seeded, deterministic, lock-step MuJoCo)."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+from hil.scenarios import ScenarioOptions, run_push, run_stand, run_terrain, run_walk
+
+
+def test_walk_in_place_survives_and_ends_standing():
+    r = run_walk(8, 0.0, opts=ScenarioOptions(seed=0))
+    assert r.survived, r.reason
+    assert r.steps_completed == 8
+    assert abs(r.distance_m) < 0.1
+    assert r.max_cp_error_m < 0.05
+
+
+def test_walk_forward_travels_with_noise():
+    r = run_walk(8, 0.2, opts=ScenarioOptions(seed=1, noise_scale=1.0))
+    assert r.survived, r.reason
+    assert r.distance_m > 0.9 * 8 * 0.2 - 0.2
+
+
+def test_stand_push_ankle_strategy_without_stepping():
+    r = run_stand(4.0, 10.0, "forward", opts=ScenarioOptions())
+    assert r.survived, r.reason
+    assert r.extra["stepped"] is False
+
+
+def test_walk_is_deterministic():
+    a = run_walk(4, 0.1, opts=ScenarioOptions(seed=3, noise_scale=1.0))
+    b = run_walk(4, 0.1, opts=ScenarioOptions(seed=3, noise_scale=1.0))
+    assert a.to_json() | {"wall_time_s": 0} == b.to_json() | {"wall_time_s": 0}
+
+
+def test_a_huge_push_is_reported_as_a_fall():
+    """The survived flag can be false: a 150 Ns push while standing cannot be caught by
+    the ankles (the 0-step capture limit is about 20 Ns)."""
+    r = run_stand(3.0, 150.0, "left", opts=ScenarioOptions())
+    assert not r.survived
+    assert r.fall_time_s is not None
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["walk", "--steps", "0"], "--steps"),
+    (["walk", "--steps", "4", "--step-length", "0.9"], "--step-length"),
+    (["walk", "--steps", "4", "--step-time", "-1"], "--step-time"),
+    (["walk", "--steps", "4", "--step-length", "nan"], "--step-length"),
+    (["push", "--direction", "left", "--impulse", "0"], "--impulse"),
+    (["push", "--direction", "left", "--impulse", "30", "--phase", "1.5"], "--phase"),
+    (["push", "--direction", "up", "--impulse", "30"], "--direction"),
+    (["push", "--direction", "left", "--impulse", "30", "--ablation", "magic"], "--ablation"),
+    (["terrain", "--block-height", "0.5", "--steps", "4"], "--block-height"),
+    (["walk", "--steps", "4", "--bogus"], "--bogus"),
+])
+def test_bad_arguments_exit_2_naming_the_option(args, needle):
+    p = subprocess.run([sys.executable, "-m", "hil.cli", "scenario", *args], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert needle in p.stderr
+
+
+def test_cli_json_last_line():
+    p = subprocess.run([sys.executable, "-m", "hil.cli", "scenario", "walk", "--steps", "2", "--json"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    d = json.loads(p.stdout.strip().splitlines()[-1])
+    for k in ("scenario", "survived", "fall_time_s", "sim_time_s", "steps_completed", "distance_m",
+              "max_cp_error_m", "wall_time_s"):
+        assert k in d
+    assert d["scenario"] == "walk" and d["survived"] is True

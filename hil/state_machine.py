@@ -286,8 +286,7 @@ class StateMachine:
             self._fresh_run = 0
             self._stop_sent = 0
         if self._fresh_run >= sp.init_fresh_ticks:
-            self._stop_sent += 1            # this tick's safe command is a stop cycle
-            if self._stop_sent >= sp.stop_cycles:
+            if self._stop_sent >= sp.stop_cycles:   # sent in the previous ticks
                 self._go(State.READY, f"all devices fresh and fault-free, "
                                       f"{self._stop_sent} stop cycles sent")
                 self._clear_tick = None
@@ -296,6 +295,7 @@ class StateMachine:
                     self._stand_queued = False
                     self._go(State.STAND, why)
                 return act
+            self._stop_sent += 1            # this tick's safe command is a stop cycle
         if elapsed >= sp.init_timeout_s * self.rate_hz and self.state is State.INIT:
             if latched:
                 desc = ", ".join(f"{j}={f}" for j, f in sorted(latched.items()))
@@ -333,11 +333,13 @@ class StateMachine:
         self.controller_reset = False
 
     def update_shutdown(self, all_damping: bool) -> None:
-        """SHUTDOWN: count stop cycles; DAMPING: wait for the drivers, bounded."""
+        """Before this tick's write. SHUTDOWN: count stop cycles (this tick's safe
+        command is one); DAMPING: wait for the drivers to confirm, bounded."""
         if self.state is State.SHUTDOWN:
-            self._stop_sent += 1
-            if self._stop_sent >= self.spec.stop_cycles:
+            if self._stop_sent >= self.spec.stop_cycles:   # sent in the previous ticks
                 self._go(State.DAMPING, f"{self._stop_sent} stop cycles sent")
+            else:
+                self._stop_sent += 1        # this tick's safe command is a stop cycle
         elif self.state is State.DAMPING:
             if all_damping:
                 self._go(State.EXIT, "every driver reports DAMPING")

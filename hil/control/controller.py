@@ -150,7 +150,7 @@ class WalkingController:
                 in_ssp = True
                 elapsed = t - seg.t_start
                 sw = seg.swing
-                if est.contact[sw] and elapsed > 0.5 * seg.ssp_time and self._feet_cmd[sw][2] < self._lift_z + 0.6 * p.swing_height:
+                if est.contact[sw] and elapsed > 0.5 * seg.ssp_time and self._feet_cmd[sw][2] < self._lift_z + 0.5 * p.swing_height:
                     self._land(k, t, est)
                     in_ssp = False
                 elif t >= td_time:

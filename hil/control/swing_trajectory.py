@@ -5,8 +5,9 @@ position, velocity and acceleration to the (possibly adjusted) landing point wit
 velocity and acceleration at the (possibly adjusted) touchdown time, so retargeting never
 jumps the velocity. The vertical motion rises to the clearance height and, in the last
 `descent_fraction` of the swing, descends to `landing_depth` below the expected ground
-(so a late touchdown keeps reaching down); after the planned touchdown time it keeps
-descending slowly until contact. Within `freeze_s` of touchdown the plan is not changed.
+(so a late touchdown keeps reaching down) — unless the landing point was retargeted and the
+foot is still more than `far_m` away, when it stays up until `min_descent_s` before
+touchdown; after the planned touchdown time it keeps descending slowly until contact. Within `freeze_s` of touchdown the plan is not changed.
 """
 from __future__ import annotations
 
@@ -30,8 +31,10 @@ def _eval(c: tuple[float, ...], t: float) -> tuple[float, float, float]:
 
 class SwingTrajectory:
     def __init__(self, height: float, landing_depth: float = 0.01, descent_fraction: float = 0.45,
-                 freeze_s: float = 0.02, late_descent_speed: float = 0.1, min_plan_time: float = 0.03):
+                 freeze_s: float = 0.02, late_descent_speed: float = 0.1, min_plan_time: float = 0.03,
+                 far_m: float = 0.06, min_descent_s: float = 0.15):
         self.height, self.depth, self.frac = height, landing_depth, descent_fraction
+        self.far, self.min_descent = far_m, min_descent_s
         self.freeze, self.late_speed, self.min_T = freeze_s, late_descent_speed, min_plan_time
         self.state = [[0.0, 0.0, 0.0] for _ in range(3)]  # per axis (p, v, a)
         self.t = 0.0
@@ -66,9 +69,12 @@ class SwingTrajectory:
                     _quintic(st[1][0], st[1][1], st[1][2], target[1], T)]
             descent = self.frac * self.duration
             z_top = max(self.lift_z, ground_z) + self.height
-            if rem > descent:
-                coef.append(_quintic(st[2][0], st[2][1], st[2][2], z_top, max(rem - descent, self.min_T)))
-                self._z_until = rem - descent
+            far = abs(target[0] - st[0][0]) + abs(target[1] - st[1][0]) > self.far
+            if rem > descent or (far and rem > self.min_descent):
+                # stay up while the foot is still far from a (re)targeted landing point
+                up = max(rem - descent, self.min_T) if rem > descent else self.min_T
+                coef.append(_quintic(st[2][0], st[2][1], st[2][2], z_top, up))
+                self._z_until = up
             else:
                 coef.append(_quintic(st[2][0], st[2][1], st[2][2], ground_z - self.depth, T))
                 self._z_until = T

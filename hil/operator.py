@@ -1,0 +1,560 @@
+"""Operator side: one-shot commands, the interactive console, and command scripts.
+
+    hil cmd stand
+    hil cmd walk [--steps N] [--step-length M] [--step-width M] [--step-time S]
+    hil cmd stop | estop | clear
+    hil cmd push --impulse NS --direction left|right|forward|backward [--duration S]
+    hil cmd sim-reset                      # straight to the fake robot (sim_command_t)
+    hil console [--plain] [--duration S]   # curses UI (keys below); --plain: text lines
+
+``hil cmd`` publishes one ``operator_command_t`` and waits (bounded, ``--timeout``
+per attempt, resent with the same request id) for its ``command_ack_t``: exit 0
+when accepted, 1 with the reason when refused, 3 when no ack came, 2 on bad
+arguments. Every option is checked locally against ``lcmtypes.messages.LIMITS``
+before anything is sent.
+
+Console keys: s stand, w walk (N steps of the set length), x stop, e / space e-stop,
+c clear, arrows push (left/right/forward/backward, the set impulse), + / - impulse
++-5 Ns, [ / ] steps -+1, r reset the fake robot, q quit.
+
+Scripts (``hil controller --script FILE``, and ``hil.hil_run``): a TOML list of
+operator commands with triggers, fired in order, each when all of its triggers
+hold (controller time, time after the previous entry, state, steps completed,
+which foot swings and for how long)::
+
+    [[command]]
+    command = "walk"          # stand|walk|stop|estop|clear|push|shutdown
+    when_state = "stand"
+    after_s = 0.5
+    steps = 8
+    [[command]]
+    command = "push"
+    after_steps = 3
+    swing = "left"            # the left foot is swinging (right stance) ...
+    swing_delay_s = 0.3       # ... for at least 0.3 s
+    impulse_ns = 30.0
+    direction = "left"
+    duration_s = 0.1
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import math
+import sys
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+from lcmtypes import channels
+from lcmtypes.messages import (LIMITS, CommandAck, CommandError, OperatorCommand,
+                               OperatorCommandKind, PushParams, SimCommand, SimCommandKind)
+
+EXIT_ACCEPTED, EXIT_REFUSED, EXIT_USAGE, EXIT_NO_ACK = 0, 1, 2, 3
+SUPPORT_DOUBLE, SUPPORT_LEFT, SUPPORT_RIGHT = 0, 1, 2      # telemetry.support
+SCRIPT_COMMANDS = tuple(k.value for k in OperatorCommandKind) + ("shutdown",)
+
+
+# =====================================================================  scripts
+class ScriptError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What a script trigger looks at (from the controller, or from its LCM output)."""
+
+    t: float                    # s, controller time
+    state: str                  # state machine state name
+    steps_completed: int = 0
+    support: int = SUPPORT_DOUBLE
+    support_since: float = 0.0  # s, controller time the current support began
+
+
+@dataclass(frozen=True)
+class ScriptEntry:
+    command: str
+    steps: int = 0
+    step_length: float = 0.0
+    step_width: float | None = None
+    step_time: float | None = None
+    impulse_ns: float = 0.0
+    direction: str = "left"
+    duration_s: float = 0.1
+    # triggers (all given must hold)
+    at_s: float | None = None
+    after_s: float | None = None
+    when_state: str | None = None
+    after_steps: int | None = None
+    swing: str | None = None            # "left" | "right"
+    swing_delay_s: float = 0.0
+
+    def operator_command(self, request_id: int = 0) -> OperatorCommand | None:
+        """The validated operator command (None for ``shutdown``)."""
+        if self.command == "shutdown":
+            return None
+        push = PushParams(self.impulse_ns, self.direction, self.duration_s) \
+            if self.command == "push" else None
+        return OperatorCommand(OperatorCommandKind(self.command), request_id, self.steps,
+                               self.step_length, self.step_width, self.step_time,
+                               push).validate(LIMITS)
+
+    def describe(self) -> str:
+        c = self.command
+        if c == "walk":
+            return f"walk steps={self.steps} step_length={self.step_length:g}"
+        if c == "push":
+            return f"push {self.impulse_ns:g} Ns {self.direction} over {self.duration_s:g} s"
+        return c
+
+
+_ENTRY_FIELDS = {f.name: f for f in dataclasses.fields(ScriptEntry)}
+
+
+def parse_script(data: dict, source: str = "<script>") -> list[ScriptEntry]:
+    if set(data) - {"command"}:
+        raise ScriptError(f"{source}: unknown top-level key(s) {sorted(set(data) - {'command'})}"
+                          " (expected [[command]] tables)")
+    raw = data.get("command", [])
+    if not isinstance(raw, list):
+        raise ScriptError(f"{source}: command must be an array of tables ([[command]])")
+    out = []
+    for i, d in enumerate(raw):
+        w = f"{source}: command[{i}]"
+        if not isinstance(d, dict):
+            raise ScriptError(f"{w}: must be a table")
+        extra = sorted(set(d) - set(_ENTRY_FIELDS))
+        if extra:
+            raise ScriptError(f"{w}.{extra[0]}: unknown field (allowed: {', '.join(sorted(_ENTRY_FIELDS))})")
+        if d.get("command") not in SCRIPT_COMMANDS:
+            raise ScriptError(f"{w}.command = {d.get('command')!r}: must be one of "
+                              f"{'|'.join(SCRIPT_COMMANDS)}")
+        for k, v in d.items():
+            if k in ("command", "when_state", "swing", "direction"):
+                if not isinstance(v, str):
+                    raise ScriptError(f"{w}.{k} = {v!r}: must be a string")
+            elif k in ("steps", "after_steps"):
+                if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                    raise ScriptError(f"{w}.{k} = {v!r}: must be an integer >= 0")
+            elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ScriptError(f"{w}.{k} = {v!r}: must be a finite number")
+            elif k in ("at_s", "after_s", "swing_delay_s") and v < 0:
+                raise ScriptError(f"{w}.{k} = {v!r}: must be >= 0 s")
+        if d.get("swing") not in (None, "left", "right"):
+            raise ScriptError(f"{w}.swing = {d['swing']!r}: must be left or right")
+        e = ScriptEntry(**{k: (float(v) if isinstance(v, int) and _ENTRY_FIELDS[k].type
+                               in ("float", "float | None") else v) for k, v in d.items()})
+        try:
+            e.operator_command()
+        except CommandError as exc:
+            raise ScriptError(f"{w}: {exc}") from None
+        out.append(e)
+    return out
+
+
+def load_script(path: str | Path) -> list[ScriptEntry]:
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ScriptError(f"{path}: file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScriptError(f"{path}: invalid TOML: {exc}") from None
+    return parse_script(data, str(path))
+
+
+class Script:
+    """Fires the entries in order, each when its triggers hold."""
+
+    def __init__(self, entries: Sequence[ScriptEntry]):
+        self.entries = list(entries)
+        self.index = 0
+        self._last_fire_t: float | None = None
+        self._steps_base = 0
+        self.fired: list[tuple[float, ScriptEntry]] = []
+
+    @property
+    def done(self) -> bool:
+        return self.index >= len(self.entries)
+
+    def _ready(self, e: ScriptEntry, o: Observation) -> bool:
+        if e.at_s is not None and o.t < e.at_s:
+            return False
+        if e.after_s is not None and o.t < (self._last_fire_t or 0.0) + e.after_s:
+            return False
+        if e.when_state is not None and o.state != e.when_state:
+            return False
+        if e.after_steps is not None and o.steps_completed < e.after_steps:
+            return False
+        if e.swing is not None:
+            want = SUPPORT_RIGHT if e.swing == "left" else SUPPORT_LEFT
+            if o.support != want or o.t - o.support_since < e.swing_delay_s:
+                return False
+        return True
+
+    def poll(self, o: Observation) -> list[ScriptEntry]:
+        out = []
+        while not self.done and self._ready(self.entries[self.index], o):
+            e = self.entries[self.index]
+            self.index += 1
+            self._last_fire_t = o.t
+            self.fired.append((o.t, e))
+            out.append(e)
+        return out
+
+
+# =====================================================================  hil cmd
+def _lcm(url: str | None):
+    import lcm
+    return lcm.LCM(channels.resolve_url(url))
+
+
+def send_command(lc, cmd: OperatorCommand | SimCommand, timeout_s: float = 1.0,
+                 retries: int = 2) -> CommandAck:
+    """Publish ``cmd`` and return its ack (TimeoutError when none comes)."""
+    from hil.lcm_bridge import CommandClient
+    kind = "operator" if isinstance(cmd, OperatorCommand) else "sim"
+    client = CommandClient(lc, kind=kind)
+    try:
+        return client.send(cmd, timeout_s=timeout_s, retries=retries)
+    finally:
+        client.close()
+
+
+def _positive(name: str):
+    def conv(s: str) -> float:
+        try:
+            v = float(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {s!r}") from None
+        if not math.isfinite(v) or v <= 0:
+            raise argparse.ArgumentTypeError(f"{name} must be a finite number > 0, got {s!r}")
+        return v
+    return conv
+
+
+def _number(name: str):
+    def conv(s: str) -> float:
+        try:
+            v = float(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {s!r}") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{name} must be finite, got {s!r}")
+        return v
+    return conv
+
+
+def build_cmd_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="hil cmd", description="send one operator command and "
+                                 "wait for its ack (exit 0 accepted, 1 refused, 3 no ack)")
+    ap.add_argument("--url", default=None, help=f"LCM URL (default $LCM_DEFAULT_URL or "
+                    f"{channels.DEFAULT_HIL_URL})")
+    ap.add_argument("--timeout", type=_positive("--timeout"), default=1.0,
+                    help="seconds to wait for the ack per attempt (default 1)")
+    ap.add_argument("--retries", type=int, default=2, help="resends after a timeout (default 2)")
+    sub = ap.add_subparsers(dest="command", required=True)
+    for name in ("stand", "stop", "estop", "clear", "sim-reset"):
+        sub.add_parser(name)
+    w = sub.add_parser("walk")
+    w.add_argument("--steps", type=int, default=0, help="number of steps (0 = until stop)")
+    w.add_argument("--step-length", type=_number("--step-length"), default=0.0, metavar="M")
+    w.add_argument("--step-width", type=_number("--step-width"), default=None, metavar="M")
+    w.add_argument("--step-time", type=_number("--step-time"), default=None, metavar="S")
+    p = sub.add_parser("push")
+    p.add_argument("--impulse", type=_number("--impulse"), required=True, metavar="NS")
+    p.add_argument("--direction", required=True, choices=["left", "right", "forward", "backward"])
+    p.add_argument("--duration", type=_number("--duration"), default=0.1, metavar="S")
+    return ap
+
+
+def command_from_args(a: argparse.Namespace) -> OperatorCommand | SimCommand:
+    """The validated command of parsed ``hil cmd`` arguments (CommandError if invalid)."""
+    if a.command == "sim-reset":
+        return SimCommand(SimCommandKind.RESET).validate(LIMITS)
+    kind = OperatorCommandKind(a.command)
+    push = None
+    if kind is OperatorCommandKind.PUSH:
+        push = PushParams(a.impulse, a.direction, a.duration)
+    return OperatorCommand(kind, 0, getattr(a, "steps", 0), getattr(a, "step_length", 0.0),
+                           getattr(a, "step_width", None), getattr(a, "step_time", None),
+                           push).validate(LIMITS)
+
+
+def cmd_main(argv: Sequence[str] | None = None, lc=None) -> int:
+    ap = build_cmd_parser()
+    try:
+        a = ap.parse_args(list(sys.argv[1:] if argv is None else argv))
+    except SystemExit as e:
+        return EXIT_USAGE if e.code else 0
+    if a.retries < 0 or a.retries > 100:
+        print(f"hil cmd: error: --retries must be in 0..100, got {a.retries}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        cmd = command_from_args(a)
+    except CommandError as e:
+        print(f"hil cmd: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    lc = lc if lc is not None else _lcm(a.url)
+    try:
+        ack = send_command(lc, cmd, a.timeout, a.retries)
+    except TimeoutError as e:
+        print(f"hil cmd: {a.command}: no answer: {e} (is the controller / simulator running "
+              "on this LCM URL?)", file=sys.stderr)
+        return EXIT_NO_ACK
+    if ack.accepted:
+        print(f"hil cmd: {a.command}: accepted" + (f" ({ack.reason})" if ack.reason else ""))
+        return EXIT_ACCEPTED
+    print(f"hil cmd: {a.command}: refused: {ack.reason}", file=sys.stderr)
+    return EXIT_REFUSED
+
+
+# =====================================================================  console
+@dataclass
+class ConsoleModel:
+    """Everything the console shows, updated from LCM messages."""
+
+    status: Any = None              # ControllerStatus
+    status_wall: float = 0.0
+    telemetry: Any = None           # TelemetrySample
+    truth: Any = None               # GroundTruth
+    acks: list[str] = field(default_factory=list)
+    steps: int = 4
+    step_length: float = 0.0
+    impulse_ns: float = 30.0
+    push_duration_s: float = 0.1
+    message: str = ""
+
+    def note(self, text: str) -> None:
+        self.acks.append(text)
+        del self.acks[:-6]
+
+
+KEYS_HELP = ("s stand  w walk  x stop  e/space E-STOP  c clear  arrows push  "
+             "+/- impulse  [/] steps  r reset sim  q quit")
+
+
+def key_to_command(key: str, m: ConsoleModel) -> OperatorCommand | SimCommand | str | None:
+    """The command of a key press ('quit' for q, None for unbound keys); parameter keys
+    change the model and return None."""
+    K = OperatorCommandKind
+    push_dirs = {"KEY_LEFT": "left", "KEY_RIGHT": "right", "KEY_UP": "forward",
+                 "KEY_DOWN": "backward", "h": "left", "l": "right", "k": "forward",
+                 "j": "backward"}
+    if key in ("q", "Q"):
+        return "quit"
+    if key == "s":
+        return OperatorCommand(K.STAND)
+    if key == "w":
+        return OperatorCommand(K.WALK, steps=m.steps, step_length=m.step_length)
+    if key == "x":
+        return OperatorCommand(K.STOP)
+    if key in ("e", " "):
+        return OperatorCommand(K.ESTOP)
+    if key == "c":
+        return OperatorCommand(K.CLEAR)
+    if key == "r":
+        return SimCommand(SimCommandKind.RESET)
+    if key in push_dirs:
+        return OperatorCommand(K.PUSH, push=PushParams(m.impulse_ns, push_dirs[key],
+                                                       m.push_duration_s))
+    if key in ("+", "="):
+        m.impulse_ns = min(LIMITS.impulse_max_ns, m.impulse_ns + 5.0)
+    elif key == "-":
+        m.impulse_ns = max(5.0, m.impulse_ns - 5.0)
+    elif key == "]":
+        m.steps = min(LIMITS.steps_max, m.steps + 1)
+    elif key == "[":
+        m.steps = max(0, m.steps - 1)
+    return None
+
+
+def _v(a, n=2) -> str:
+    return "(" + ", ".join(f"{float(x):+.3f}" for x in list(a)[:n]) + ")"
+
+
+def render_lines(m: ConsoleModel, now: float | None = None, width: int = 100) -> list[str]:
+    """The console's text, one string per line (curses and --plain draw the same)."""
+    now = time.monotonic() if now is None else now
+    out = []
+    st = m.status
+    if st is None:
+        out.append("controller: no status received yet (is `hil controller` running on this URL?)")
+    else:
+        age = now - m.status_wall
+        stale = f"   [status {age:.1f} s old]" if age > 1.0 else ""
+        out.append(f"state: {st.state.upper():9s} t={st.t:8.3f} s  tick {st.tick}{stale}")
+        out.append(f"fault: {st.fault_reason or '-'}")
+        lp = st.loop
+        pct = 100.0 * lp.overruns / lp.ticks if lp.ticks else 0.0
+        out.append(f"loop:  compute p50 {lp.compute_us_p50:6.0f} us  p99 {lp.compute_us_p99:6.0f}"
+                   f"  max {lp.compute_us_max:6.0f} | lateness p99 {lp.lateness_us_p99:5.0f}"
+                   f"  max {lp.lateness_us_max:6.0f} us | overruns {lp.overruns} ({pct:.2f} %)"
+                   f" | telemetry drops {st.telemetry_drops}")
+        worst = sorted(st.devices, key=lambda d: -d.age_ticks)[:3]
+        dev = ", ".join(f"{d.name} age {d.age_ticks} missed {d.missed}" for d in worst)
+        out.append(f"devices: {len(st.devices)}; oldest: {dev or '-'}")
+    ts = m.telemetry
+    if ts is not None:
+        tel = ts.telemetry
+        sup = {0: "double", 1: "left stance", 2: "right stance"}.get(tel.support, "?")
+        out.append(f"gait:  phase {tel.phase} {sup:12s} step {tel.step_index}  "
+                   f"steps completed {tel.steps_completed}")
+        out.append(f"CP     {_v(tel.cp)}  ref {_v(tel.cp_ref)}  ZMP {_v(tel.zmp)}")
+        out.append(f"cZMP   {_v(tel.czmp)}  raw {_v(tel.czmp_raw)}  dP {_v(tel.dp_czmp)}")
+        out.append(f"adjust d_xi_eos {_v(tel.delta_xi_eos)}  d_t {tel.delta_t:+.3f} s  "
+                   f"COM {_v(tel.com, 3)}")
+    else:
+        out.append("telemetry: none (the core runs only in STAND / WALK)")
+    g = m.truth
+    if g is not None:
+        out.append(f"sim:   t={g.sim_time:.2f} s  fallen={'YES' if g.fallen else 'no'}  "
+                   f"true CP {_v(g.cp)}  contacts L={int(g.contact_left)} R={int(g.contact_right)}")
+    out.append(f"settings: walk {m.steps} steps x {m.step_length:g} m   push {m.impulse_ns:g} Ns"
+               f" over {m.push_duration_s:g} s")
+    out.append("acks:")
+    out += [f"  {a}" for a in m.acks] or ["  -"]
+    if m.message:
+        out.append(m.message)
+    out.append(KEYS_HELP)
+    return [line[:width] for line in out]
+
+
+class ConsoleLink:
+    """LCM side of the console: subscriptions and non-blocking command sending."""
+
+    def __init__(self, lc, model: ConsoleModel, ack_timeout_s: float = 3.0):
+        from hil.lcm_bridge import MessageCollector
+        from lcmtypes import codec
+        from lcmtypes.hubo_lcm import command_ack_t
+        self.lc, self.m, self.codec = lc, model, codec
+        self._status = MessageCollector(lc, channels.STATUS, maxlen=1)
+        self._tel = MessageCollector(lc, channels.TELEMETRY, maxlen=1)
+        self._truth = MessageCollector(lc, channels.GROUND_TRUTH, maxlen=1)
+        self._ids = itertools.count((time.time_ns() // 1000) & 0x7FFFFFFFFFFF)
+        self._pending: dict[int, tuple[str, float]] = {}
+        self._ack_t = command_ack_t
+        self.ack_timeout_s = ack_timeout_s
+        self._subs = [lc.subscribe(channels.OPERATOR_ACK, self._on_ack),
+                      lc.subscribe(channels.SIM_ACK, self._on_ack)]
+
+    def _on_ack(self, channel: str, data: bytes) -> None:
+        try:
+            a = self.codec.ack_from_lcm(self._ack_t.decode(data))
+        except Exception:
+            return
+        p = self._pending.pop(a.request_id, None)
+        if p is None:
+            return
+        self.m.note(f"{p[0]}: {'accepted' if a.accepted else 'REFUSED'}"
+                    + (f" - {a.reason}" if a.reason else ""))
+
+    def send(self, cmd: OperatorCommand | SimCommand) -> None:
+        cmd = dataclasses.replace(cmd, request_id=next(self._ids))
+        try:
+            if isinstance(cmd, OperatorCommand):
+                msg, ch, name = (self.codec.operator_command_to_lcm(cmd), channels.OPERATOR_COMMAND,
+                                 cmd.command.value)
+            else:
+                msg, ch, name = (self.codec.sim_command_to_lcm(cmd), channels.SIM_COMMAND,
+                                 f"sim {cmd.command.value}")
+        except CommandError as e:
+            self.m.note(f"not sent: {e}")
+            return
+        if isinstance(cmd, OperatorCommand) and cmd.push is not None:
+            name += f" {cmd.push.impulse_ns:g} Ns {cmd.push.direction}"
+        self._pending[cmd.request_id] = (name, time.monotonic() + self.ack_timeout_s)
+        self.lc.publish(ch, msg.encode())
+
+    def pump(self, timeout_ms: int) -> None:
+        """Handle LCM for up to ``timeout_ms`` (then everything pending)."""
+        end = time.monotonic() + timeout_ms / 1000.0
+        while True:
+            rem = int((end - time.monotonic()) * 1000)
+            if self.lc.handle_timeout(max(0, rem)) <= 0:
+                break
+            if time.monotonic() >= end:
+                for _ in range(1000):
+                    if self.lc.handle_timeout(0) <= 0:
+                        break
+                break
+        now = time.monotonic()
+        if self._status.messages:
+            self.m.status, self.m.status_wall = self._status.messages[-1], now
+            self._status.messages.clear()
+        if self._tel.messages:
+            self.m.telemetry = self._tel.messages[-1]
+            self._tel.messages.clear()
+        if self._truth.messages:
+            self.m.truth = self._truth.messages[-1]
+            self._truth.messages.clear()
+        for rid, (name, deadline) in list(self._pending.items()):
+            if now > deadline:
+                del self._pending[rid]
+                self.m.note(f"{name}: no ack within {self.ack_timeout_s:g} s")
+
+
+def console_main(argv: Sequence[str] | None = None, lc=None) -> int:
+    ap = argparse.ArgumentParser(prog="hil console", description="interactive operator console "
+                                 "(live state, faults, CP / cZMP, loop timing; keys send commands)")
+    ap.add_argument("--url", default=None, help=f"LCM URL (default $LCM_DEFAULT_URL or "
+                    f"{channels.DEFAULT_HIL_URL})")
+    ap.add_argument("--plain", action="store_true",
+                    help="no curses: print the screen as text every --interval seconds")
+    ap.add_argument("--interval", type=_positive("--interval"), default=1.0)
+    ap.add_argument("--duration", type=_positive("--duration"), default=None,
+                    help="exit after this many seconds (default: until q / Ctrl-C)")
+    try:
+        a = ap.parse_args(list(sys.argv[1:] if argv is None else argv))
+    except SystemExit as e:
+        return EXIT_USAGE if e.code else 0
+    lc = lc if lc is not None else _lcm(a.url)
+    model = ConsoleModel()
+    link = ConsoleLink(lc, model)
+    end = None if a.duration is None else time.monotonic() + a.duration
+    if a.plain or not sys.stdout.isatty():
+        try:
+            while end is None or time.monotonic() < end:
+                link.pump(int(1000 * min(a.interval, max(0.0, (end or math.inf) - time.monotonic()))))
+                print("\n".join(render_lines(model)), flush=True)
+                print("-" * 40, flush=True)
+        except KeyboardInterrupt:
+            pass
+        return 0
+    import curses
+
+    def ui(scr) -> None:
+        curses.curs_set(0)
+        scr.nodelay(True)
+        scr.keypad(True)
+        while end is None or time.monotonic() < end:
+            link.pump(50)
+            while True:
+                try:
+                    key = scr.getkey()
+                except curses.error:
+                    break
+                cmd = key_to_command(key, model)
+                if cmd == "quit":
+                    return
+                if cmd is not None:
+                    link.send(cmd)
+            h, w = scr.getmaxyx()
+            scr.erase()
+            for i, line in enumerate(render_lines(model, width=max(10, w - 1))[:h]):
+                attr = curses.A_BOLD if i == 0 or "FAULT" in line or "ESTOP" in line else 0
+                try:
+                    scr.addstr(i, 0, line, attr)
+                except curses.error:
+                    pass
+            scr.refresh()
+
+    try:
+        curses.wrapper(ui)
+    except KeyboardInterrupt:
+        pass
+    return 0

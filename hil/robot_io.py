@@ -1,0 +1,114 @@
+"""The controller process's view of the robot: one small interface over ``drivers/``.
+
+``RobotIO`` is what the loop needs per tick (read, write, e-stop, clear, and cheap
+freshness / fault queries for the safety checks); ``CanRobotIO`` implements it over
+``drivers.robot_bus.RobotBus`` (real SocketCAN buses, ``udp_multicast`` to the fake
+robot, or python-can ``virtual`` in tests). Tests wrap it to inject faults (NaN
+samples, out-of-range joints) without touching the drivers.
+
+Per-tick queries read the device objects' attributes directly (no allocation of
+the ``BusHealth`` snapshot, which is built only for the ~10 Hz status).
+"""
+from __future__ import annotations
+
+from typing import Protocol, Sequence
+
+from drivers import protocol as p
+from drivers.robot_bus import RobotBus
+from hil.control.types import JointCommands, JointMode, SensorData
+from lcmtypes.messages import DeviceHealth as StatusDevice
+
+
+class RobotIO(Protocol):
+    def read(self, t: float) -> SensorData: ...
+
+    def write(self, cmd: JointCommands) -> None: ...
+
+    def estop(self) -> None: ...
+
+    def clear_faults(self, joints: Sequence[str] | None = None) -> None: ...
+
+    def all_fresh(self) -> bool: ...
+
+    def missing(self) -> tuple[str, ...]: ...
+
+    def stale(self, max_age_ticks: int) -> list[tuple[str, int]]: ...
+
+    def latched(self) -> dict[str, str]: ...
+
+    def all_damping(self) -> bool: ...
+
+    def status_devices(self) -> list[StatusDevice]: ...
+
+    def close(self) -> None: ...
+
+
+class CanRobotIO:
+    """``RobotIO`` over a ``RobotBus``: ``read`` = SYNC + drain (DESIGN tick steps
+    1-3), ``write`` = the commands of this tick, sent before the next SYNC (step 7)."""
+
+    def __init__(self, bus: RobotBus):
+        self.bus = bus
+        self.devices = list(bus.devices)
+        self.motors = [m for m in bus.motors if m is not None]
+
+    # ---------------------------------------------------------------- tick
+    def read(self, t: float) -> SensorData:
+        return self.bus.read(t)
+
+    def write(self, cmd: JointCommands) -> None:
+        self.bus.write(cmd)
+
+    def estop(self) -> None:
+        self.bus.estop()
+
+    def clear_faults(self, joints: Sequence[str] | None = None) -> None:
+        self.bus.clear_faults(None if joints is None else tuple(joints))
+
+    # ---------------------------------------------------------------- queries
+    def all_fresh(self) -> bool:
+        for d in self.devices:
+            if d.age_ticks != 0 or not d.ever_fresh:
+                return False
+        return True
+
+    def missing(self) -> tuple[str, ...]:
+        return tuple(d.label for d in self.devices if d.age_ticks != 0 or not d.ever_fresh)
+
+    def stale(self, max_age_ticks: int) -> list[tuple[str, int]]:
+        """Devices without a complete sample for more than ``max_age_ticks`` ticks."""
+        out = []
+        for d in self.devices:
+            if d.age_ticks > max_age_ticks:
+                out.append((d.label, d.age_ticks))
+        return out
+
+    def latched(self) -> dict[str, str]:
+        """Joints with a latched driver fault -> fault name (TIMEOUT = watchdog)."""
+        out: dict[str, str] = {}
+        for m in self.motors:
+            if m.latched:
+                if m.fb_status & p.FbStatus.TIMEOUT:
+                    out[m.joint] = "TIMEOUT"
+                elif m.fault != p.Fault.NONE:
+                    out[m.joint] = m.fault.name
+                else:
+                    out[m.joint] = "DRIVER_FAULT"
+        return out
+
+    def all_damping(self) -> bool:
+        return all(m.ever_fresh and m.reported_mode == JointMode.DAMPING for m in self.motors)
+
+    def status_devices(self) -> list[StatusDevice]:
+        """Per device: age, missed samples, error frames of its bus (status rate only:
+        builds the ``BusHealth`` snapshot)."""
+        h = self.bus.health()
+        errs = {b.name: b.error_frames for b in h.buses}
+        return [StatusDevice(d.label, int(d.age_ticks), int(d.missed_ticks),
+                             int(errs.get(d.bus, 0))) for d in h.devices]
+
+    def health(self):
+        return self.bus.health()
+
+    def close(self) -> None:
+        self.bus.close()

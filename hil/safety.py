@@ -1,0 +1,145 @@
+"""Safety checks of the controller process (DESIGN §1 step 6).
+
+Every check returns ``None`` or a one-line reason; the loop turns a reason into
+FAULT and sends ``JointCommands.safe()`` in the *same* tick (the check runs before
+the tick's commands are written), so the robot is in the safe state within one
+tick of the fault. A FAULT is cleared only by the operator's ``clear``.
+
+Checks:
+- devices (READY, STAND, WALK): a device without a complete sample for more than
+  ``stale_ticks`` ticks; a latched driver fault (watchdog TIMEOUT, ESTOP, ...);
+- sensors (READY ...): a non-finite value anywhere in the sample;
+- output (when the control core ran): non-finite command; |tau_ff| above the joint's
+  torque limit; measured torque at >= 99 % of the limit for ``torque_saturation_ticks``
+  consecutive ticks; a measured joint outside the model's range by more than
+  ``joint_margin_rad``; a fall: IMU tilt above ``max_tilt_rad``, or the measured CP
+  farther from both feet than ``cp_fall_factor`` x the LIP capture distance with
+  infinitely many steps, d_inf = r + l / (e^(omega dt_min) - 1) (Koolen / Pratt 2012;
+  r = half the sole length, l = max step length, dt_min = minimum step time): beyond it
+  no sequence of steps within the robot's limits can capture the CP.
+The control core's ``ControllerError`` (NaN, estimator failure) is turned into a
+FAULT by the loop itself.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hil.control.params import ControllerParams
+from hil.control.types import JOINT_NAMES, N_JOINTS, JointCommands, SensorData, Telemetry
+
+from .robot_io import RobotIO
+
+G = 9.81
+# the model's actuator ranges (sim_target/hubo.xml ctrlrange), one leg
+DEFAULT_TORQUE_LIMITS = (150.0, 300.0, 300.0, 300.0, 150.0, 100.0) * 2
+
+
+@dataclass(frozen=True)
+class SafetySpec:
+    stale_ticks: int = 5                 # K: no complete sample for more than K ticks => FAULT
+    joint_margin_rad: float = 0.05       # measured joint beyond the model range by more
+    torque_limit_nm: tuple[float, ...] = DEFAULT_TORQUE_LIMITS  # JOINT_NAMES order
+    torque_saturation_ticks: int = 250   # |tau| >= 99 % of the limit this long => FAULT
+    max_tilt_rad: float = 0.6            # pelvis z axis vs vertical (IMU)
+    cp_fall_factor: float = 1.5          # x d_inf (see module docstring)
+
+
+def capture_distance_inf(params: ControllerParams) -> float:
+    """d_inf = r + l / (e^(omega dt_min) - 1): the farthest CP (from the stance sole
+    centre) that some number of steps can still capture, for the LIP."""
+    w = math.sqrt(G / params.com_height)
+    r = 0.5 * max(params.sole.length, params.sole.width)
+    l_max = params.adjust.max_step_length
+    dt = params.adjust.min_step_time
+    return r + l_max / (math.exp(w * dt) - 1.0)
+
+
+def tilt_rad(quat_wxyz) -> float:
+    """Angle between the body z axis and the world vertical."""
+    x, y = float(quat_wxyz[1]), float(quat_wxyz[2])
+    n = float(np.dot(quat_wxyz, quat_wxyz))
+    c = 1.0 - 2.0 * (x * x + y * y) / (n if n > 0 else 1.0)
+    return math.acos(max(-1.0, min(1.0, c)))
+
+
+class SafetyMonitor:
+    def __init__(self, spec: SafetySpec, params: ControllerParams, q_lo, q_hi):
+        if len(spec.torque_limit_nm) != N_JOINTS:
+            raise ValueError(f"safety.torque_limit_nm: expected {N_JOINTS} values (JOINT_NAMES "
+                             f"order), got {len(spec.torque_limit_nm)}")
+        self.spec = spec
+        self.tau_lim = np.asarray(spec.torque_limit_nm, dtype=float)
+        self.q_lo = np.asarray(q_lo, dtype=float) - spec.joint_margin_rad
+        self.q_hi = np.asarray(q_hi, dtype=float) + spec.joint_margin_rad
+        self.d_inf = capture_distance_inf(params)
+        self.cp_limit = spec.cp_fall_factor * self.d_inf
+        self._sat = np.zeros(N_JOINTS, dtype=np.int64)
+        self.checks = 0
+
+    def reset(self) -> None:
+        self._sat[:] = 0
+
+    # ----------------------------------------------------------------- inputs
+    def check_devices(self, robot: RobotIO) -> str | None:
+        stale = robot.stale(self.spec.stale_ticks)
+        if stale:
+            who = ", ".join(f"{n} ({a} ticks)" for n, a in stale[:5])
+            return f"stale device: {who} without a fresh sample (limit {self.spec.stale_ticks} ticks)"
+        latched = robot.latched()
+        if latched:
+            desc = ", ".join(f"{j}={f}" for j, f in sorted(latched.items()))
+            return f"driver fault latched: {desc}"
+        return None
+
+    def check_sensors(self, s: SensorData) -> str | None:
+        for name, v in (("q", s.q), ("qd", s.qd), ("tau", s.tau), ("ft_left.force", s.ft_left.force),
+                        ("ft_left.torque", s.ft_left.torque), ("ft_right.force", s.ft_right.force),
+                        ("ft_right.torque", s.ft_right.torque), ("imu.quat", s.imu.quat_wxyz),
+                        ("imu.gyro", s.imu.gyro), ("imu.accel", s.imu.accel)):
+            if not np.all(np.isfinite(v)):
+                i = int(np.flatnonzero(~np.isfinite(np.asarray(v, float)))[0])
+                what = JOINT_NAMES[i] if len(v) == N_JOINTS else f"[{i}]"
+                return f"non-finite sensor value: {name} {what} = {v[i]}"
+        return None
+
+    # ----------------------------------------------------------------- outputs
+    def check_output(self, s: SensorData, cmd: JointCommands, tel: Telemetry) -> str | None:
+        self.checks += 1
+        for name in ("q_des", "qd_des", "kp", "kd", "tau_ff"):
+            v = getattr(cmd, name)
+            if not np.all(np.isfinite(v)):
+                i = int(np.flatnonzero(~np.isfinite(v))[0])
+                return f"non-finite command: {name} {JOINT_NAMES[i]} = {v[i]}"
+        over = np.abs(cmd.tau_ff) > self.tau_lim
+        if over.any():
+            i = int(np.flatnonzero(over)[0])
+            return (f"torque limit: commanded tau_ff {JOINT_NAMES[i]} = {cmd.tau_ff[i]:.1f} N*m "
+                    f"beyond +-{self.tau_lim[i]:g}")
+        q = s.q
+        bad = (q < self.q_lo) | (q > self.q_hi)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            m = self.spec.joint_margin_rad
+            return (f"joint limit: {JOINT_NAMES[i]} = {q[i]:.3f} rad outside "
+                    f"[{self.q_lo[i] + m:.3f}, {self.q_hi[i] - m:.3f}] (+-{m:g} margin)")
+        sat = np.abs(s.tau) >= 0.99 * self.tau_lim
+        self._sat = np.where(sat, self._sat + 1, 0)
+        n = self.spec.torque_saturation_ticks
+        if (self._sat >= n).any():
+            i = int(np.argmax(self._sat))
+            return (f"torque limit: {JOINT_NAMES[i]} saturated at {s.tau[i]:.1f} N*m "
+                    f"(limit {self.tau_lim[i]:g}) for {n} ticks")
+        tilt = tilt_rad(s.imu.quat_wxyz)
+        if tilt > self.spec.max_tilt_rad:
+            return f"fall: IMU tilt {tilt:.2f} rad beyond {self.spec.max_tilt_rad:g} rad"
+        cp = tel.cp
+        d = min(math.hypot(cp[0] - tel.foot_l[0], cp[1] - tel.foot_l[1]),
+                math.hypot(cp[0] - tel.foot_r[0], cp[1] - tel.foot_r[1]))
+        if d > self.cp_limit:
+            return (f"fall: capture point {d:.2f} m from the nearest foot, beyond "
+                    f"{self.spec.cp_fall_factor:g} x d_inf = {self.cp_limit:.2f} m "
+                    f"(not capturable)")
+        return None

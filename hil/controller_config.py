@@ -41,6 +41,7 @@ LIMITS = {
     "adjust.freeze_s": (0.0, 0.1),
     "estimator.com_acc_noise": (0.01, 100.0),
     "estimator.com_meas_noise": (1e-5, 0.1),
+    "estimator.disturbance_noise": (0.0, 10000.0),
     "estimator.contact_on_n": (5.0, 500.0),
     "estimator.contact_off_n": (1.0, 500.0),
     "estimator.settle_s": (0.0, 0.2),

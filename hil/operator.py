@@ -19,8 +19,9 @@ c clear, arrows push (left/right/forward/backward, the set impulse), + / - impul
 
 Scripts (``hil controller --script FILE``, and ``hil.hil_run``): a TOML list of
 operator commands with triggers, fired in order, each when all of its triggers
-hold (controller time, time after the previous entry, state, steps completed,
-which foot swings and for how long)::
+hold (``at_s`` controller time, ``after_s`` after the previous entry, ``when_state``
+[held ``for_s``], ``after_steps`` steps completed, ``swing`` foot swinging for
+``swing_delay_s``); ``shutdown`` ends the controller (stop cycles, damping, exit)::
 
     [[command]]
     command = "walk"          # stand|walk|stop|estop|clear|push|shutdown
@@ -72,6 +73,7 @@ class Observation:
     steps_completed: int = 0
     support: int = SUPPORT_DOUBLE
     support_since: float = 0.0  # s, controller time the current support began
+    state_since: float = 0.0    # s, controller time the current state was entered
 
 
 @dataclass(frozen=True)
@@ -88,6 +90,7 @@ class ScriptEntry:
     at_s: float | None = None
     after_s: float | None = None
     when_state: str | None = None
+    for_s: float = 0.0                  # ... and in that state for at least this long
     after_steps: int | None = None
     swing: str | None = None            # "left" | "right"
     swing_delay_s: float = 0.0
@@ -141,7 +144,7 @@ def parse_script(data: dict, source: str = "<script>") -> list[ScriptEntry]:
                     raise ScriptError(f"{w}.{k} = {v!r}: must be an integer >= 0")
             elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ScriptError(f"{w}.{k} = {v!r}: must be a finite number")
-            elif k in ("at_s", "after_s", "swing_delay_s") and v < 0:
+            elif k in ("at_s", "after_s", "swing_delay_s", "for_s") and v < 0:
                 raise ScriptError(f"{w}.{k} = {v!r}: must be >= 0 s")
         if d.get("swing") not in (None, "left", "right"):
             raise ScriptError(f"{w}.swing = {d['swing']!r}: must be left or right")
@@ -186,7 +189,8 @@ class Script:
             return False
         if e.after_s is not None and o.t < (self._last_fire_t or 0.0) + e.after_s:
             return False
-        if e.when_state is not None and o.state != e.when_state:
+        if e.when_state is not None and (o.state != e.when_state
+                                         or o.t - o.state_since < e.for_s - 1e-9):
             return False
         if e.after_steps is not None and o.steps_completed < e.after_steps:
             return False
@@ -287,8 +291,11 @@ def command_from_args(a: argparse.Namespace) -> OperatorCommand | SimCommand:
 
 def cmd_main(argv: Sequence[str] | None = None, lc=None) -> int:
     ap = build_cmd_parser()
+    args = list(sys.argv[1:] if argv is None else argv)
+    if args[:1] == ["--"]:
+        args = args[1:]
     try:
-        a = ap.parse_args(list(sys.argv[1:] if argv is None else argv))
+        a = ap.parse_args(args)
     except SystemExit as e:
         return EXIT_USAGE if e.code else 0
     if a.retries < 0 or a.retries > 100:
@@ -558,3 +565,13 @@ def console_main(argv: Sequence[str] | None = None, lc=None) -> int:
     except KeyboardInterrupt:
         pass
     return 0
+
+
+if __name__ == "__main__":   # python -m hil.operator cmd|console ...
+    _sub = sys.argv[1] if len(sys.argv) > 1 else ""
+    if _sub == "cmd":
+        sys.exit(cmd_main(sys.argv[2:]))
+    if _sub == "console":
+        sys.exit(console_main(sys.argv[2:]))
+    print("usage: python -m hil.operator {cmd|console} ...", file=sys.stderr)
+    sys.exit(EXIT_USAGE)

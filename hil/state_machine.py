@@ -118,6 +118,7 @@ class StateMachine:
         self.tick = 0
         self.t = 0.0
         self._entered = 0                 # tick the current state was entered
+        self.entered_t = 0.0              # controller time the current state was entered
         self._fresh_run = 0
         self._stop_sent = 0
         self._stand_queued = False
@@ -160,6 +161,7 @@ class StateMachine:
         self.transitions.append(tr)
         self.state = dst
         self._entered = self.tick
+        self.entered_t = self.t
         if dst is State.INIT:
             self._fresh_run = 0
             self._stop_sent = 0

@@ -96,6 +96,7 @@ class WalkingController:
         self.estimator = StateEstimator(self.w, self.dt, self.p.estimator, (feet[0], feet[1]))
         self.estimator.reset((feet[0], feet[1]), 0)
         est = self.estimator.update(s, kin)
+        self._standing = (True, True)
         self._t = s.t
         self.plan = FootstepPlan.stand(self.w, self.p.gait, (feet[0][:2], feet[1][:2]), s.t)
         self.k = 0
@@ -108,7 +109,6 @@ class WalkingController:
         pelvis = np.array(feet[0]) - kin.foot_pos[0]
         self.kin.ik_reset(s.q, pelvis)
         self._feet_cmd = [np.array(feet[0]), np.array(feet[1])]
-        self._feet_hold = [np.array(feet[0]), np.array(feet[1])]   # commanded support feet
         self._touchdown = False
         self._step_base = None
         self._late = 0.0
@@ -130,7 +130,7 @@ class WalkingController:
         p = self.p
         t = s.t
         kin = self.kin.measure(s.q)
-        est = self.estimator.update(s, kin)
+        est = self.estimator.update(s, kin, self._standing)
         self._last_est = est
         if not all(math.isfinite(v) for v in est.cp + est.com):
             raise ControllerError("estimator produced a non-finite state")
@@ -164,6 +164,10 @@ class WalkingController:
         elif self._step_base is not None:
             self._step_base = None
         seg = plan.segments[k]
+        if in_ssp:
+            self._standing = (seg.stance == LEFT, seg.stance == RIGHT)
+        else:
+            self._standing = (True, True)
 
         # -- CPS, dT_CPT ahead ---------------------------------------------------------
         tau = t + p.dT_cpt
@@ -198,23 +202,21 @@ class WalkingController:
         xu = self.cim.step(ref.com, ref.com_vel, acc)
 
         # -- feet targets and IK ----------------------------------------------------------
-        # support feet are held where they landed (commanded, not measured: a foot whose
-        # target followed its own measurement would float); the swing foot follows its
-        # trajectory. The COM target is moved into the commanded frame through the
-        # reference foot (estimated vs. commanded position).
-        hold = self._feet_hold
-        ref_f = est.ref_foot
-        er = est.feet[ref_f]
-        off = (hold[ref_f][0] - er[0], hold[ref_f][1] - er[1])
+        # Support feet: where the estimator anchors them (their landing position, held
+        # while they stand: a target that followed its own measurement would float).
+        # The swing foot follows its trajectory.
         if in_ssp:
             st, sw = seg.stance, seg.swing
-            ground = float(hold[st][2])
-            tgt = (seg.target[0] + off[0], seg.target[1] + off[1])
-            pos = self.swing.update(t, tgt, ground, seg.t_end - p.gait.dsp_time, self.dt)
+            ground = float(est.feet[st][2])
+            t0 = self._step_base[3]
+            moved = math.hypot(seg.target[0] - t0[0], seg.target[1] - t0[1])
+            pos = self.swing.update(t, seg.target, ground, seg.t_end - p.gait.dsp_time, self.dt, moved)
             self._feet_cmd[sw] = np.array(pos)
-            self._feet_cmd[st] = hold[st]
+            self._feet_cmd[st] = np.array(est.feet[st])
         else:
-            self._feet_cmd[0], self._feet_cmd[1] = hold[0].copy(), hold[1].copy()
+            self._feet_cmd[0], self._feet_cmd[1] = np.array(est.feet[0]), np.array(est.feet[1])
+        zg = float(est.feet[seg.stance][2]) if in_ssp else 0.5 * float(est.feet[0][2] + est.feet[1][2])
+        com_t = np.array((xu[0], xu[1], zg + p.com_height))
         # foot force difference control (double support): the stiff position-controlled
         # legs share the load by millimetres of height error, not by the COM position;
         # adjust the feet heights so the measured normal forces split as the distributor's
@@ -230,8 +232,6 @@ class WalkingController:
         self._dz = min(p.fdc_max, max(-p.fdc_max, self._dz))
         self._feet_cmd[0] = self._feet_cmd[0] + np.array((0.0, 0.0, -0.5 * self._dz))
         self._feet_cmd[1] = self._feet_cmd[1] + np.array((0.0, 0.0, 0.5 * self._dz))
-        zg = float(hold[seg.stance][2]) if in_ssp else 0.5 * float(hold[0][2] + hold[1][2])
-        com_t = np.array((xu[0] + off[0], xu[1] + off[1], zg + p.com_height))
         q_des = self.kin.ik(com_t, (self._feet_cmd[0], self._feet_cmd[1]))
 
         # -- ZMP distributor (eq. 10-12) ---------------------------------------------------
@@ -318,10 +318,8 @@ class WalkingController:
         self._touchdown = False
         self._late = 0.0
         sw = seg.swing
-        # the stance foot has settled flat: take its height from the estimate
-        self._feet_hold[seg.stance][2] = est.feet[seg.stance][2]
-        self._lift_z = float(self._feet_hold[sw][2])
-        self.swing.start(t, tuple(float(v) for v in self._feet_hold[sw]), seg.ssp_time)
+        self._lift_z = float(est.feet[sw][2])
+        self.swing.start(t, tuple(float(v) for v in est.feet[sw]), seg.ssp_time)
 
     def _land(self, k: int, t: float, est: Estimate) -> None:
         plan = self.plan
@@ -333,10 +331,6 @@ class WalkingController:
             plan.shift_time_from(k, (t + self.p.gait.dsp_time) - seg.t_end)
         sw = seg.swing
         f = est.feet[sw]
-        ref = est.feet[est.ref_foot]
-        # hold the landed foot where it is, in the commanded frame
-        hr = self._feet_hold[est.ref_foot]
-        self._feet_hold[sw] = np.array((f[0] - ref[0] + hr[0], f[1] - ref[1] + hr[1], f[2]))
         if self.debug:
             print(f"land k={k} t={t:.3f} target={seg.target} landed={f}")
         plan.rebase_after_landing(k, f[:2])

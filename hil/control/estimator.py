@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
+from scipy.linalg import expm
 
 from .kinematics import KinematicState
 from .types import SensorData, Wrench
@@ -36,6 +37,7 @@ Vec3 = tuple[float, float, float]
 class EstimatorParams:
     com_acc_noise: float = 5.0       # m/s^2, LIP model error (process noise)
     com_meas_noise: float = 0.003    # m, eq. 20 COM noise
+    disturbance_noise: float = 0.0   # m/s^3/sqrt(Hz); > 0 adds the disturbance state (pushes)
     contact_on_n: float = 50.0
     contact_off_n: float = 20.0
     settle_s: float = 0.02
@@ -46,20 +48,45 @@ class EstimatorParams:
 
 
 def lip_matrices(w: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact discretisation of eq. 1 over dt with the ZMP held: state [x, x']."""
     ch, sh = math.cosh(w * dt), math.sinh(w * dt)
     A = np.array([[ch, sh / w], [w * sh, ch]])
     B = np.array([[1 - ch], [-w * sh]])
     return A, B
 
 
-def steady_state_gain(w: float, dt: float, acc_noise: float, meas_noise: float) -> np.ndarray:
-    """Steady-state Kalman gain of the LIP filter, by iterating filterpy's filter."""
-    kf = KalmanFilter(dim_x=2, dim_z=1, dim_u=1)
-    kf.F, kf.B = lip_matrices(w, dt)
-    kf.H = np.array([[1.0, 0.0]])
-    kf.Q = Q_discrete_white_noise(2, dt=dt, var=acc_noise ** 2)
+def lip_disturbance_matrices(w: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 1 with an unknown horizontal disturbance acceleration d (a push, a model
+    error) as a third, random-walk state: x'' = w^2 (x - p) + d. Exact discretisation
+    (matrix exponential) of the state [x, x', d] with the ZMP held over dt."""
+    Ac = np.array([[0.0, 1.0, 0.0], [w * w, 0.0, 1.0], [0.0, 0.0, 0.0]])
+    Bc = np.array([[0.0], [-w * w], [0.0]])
+    M = np.zeros((4, 4))
+    M[:3, :3], M[:3, 3:] = Ac * dt, Bc * dt
+    E = expm(M)
+    return E[:3, :3], E[:3, 3:]
+
+
+def steady_state_gain(w: float, dt: float, acc_noise: float, meas_noise: float,
+                      disturbance_noise: float = 0.0) -> np.ndarray:
+    """Steady-state Kalman gain of the LIP filter, by iterating filterpy's filter.
+    With `disturbance_noise` > 0 (m/s^3 per sqrt(Hz)) the filter has the disturbance
+    state and the gain has three rows."""
+    n = 3 if disturbance_noise > 0 else 2
+    kf = KalmanFilter(dim_x=n, dim_z=1, dim_u=1)
+    if n == 2:
+        kf.F, kf.B = lip_matrices(w, dt)
+        kf.Q = Q_discrete_white_noise(2, dt=dt, var=acc_noise ** 2)
+    else:
+        kf.F, kf.B = lip_disturbance_matrices(w, dt)
+        Q = np.zeros((3, 3))
+        Q[:2, :2] = Q_discrete_white_noise(2, dt=dt, var=acc_noise ** 2)
+        Q[2, 2] = disturbance_noise ** 2 * dt
+        kf.Q = Q
+    kf.H = np.zeros((1, n))
+    kf.H[0, 0] = 1.0
     kf.R = np.array([[meas_noise ** 2]])
-    kf.P = np.eye(2)
+    kf.P = np.eye(n)
     K_prev = None
     for _ in range(20000):
         kf.predict(u=np.zeros(1))
@@ -106,22 +133,35 @@ def _quat_to_rot(q) -> np.ndarray:
 class StateEstimator:
     def __init__(self, w: float, dt: float, params: EstimatorParams, feet0: tuple[Vec3, Vec3]):
         self.w, self.dt, self.p = w, dt, params
-        self.A, B = lip_matrices(w, dt)
+        self.nx = 3 if params.disturbance_noise > 0 else 2
+        self.A, B = (lip_disturbance_matrices(w, dt) if self.nx == 3 else lip_matrices(w, dt))
         self.B = B[:, 0]
-        self.K = steady_state_gain(w, dt, params.com_acc_noise, params.com_meas_noise)
+        self.K = steady_state_gain(w, dt, params.com_acc_noise, params.com_meas_noise, params.disturbance_noise)
+        self._A = [list(map(float, row)) for row in self.A]
+        self._B = [float(b) for b in self.B]
+        self._K = [float(k) for k in self.K]
         self.contact = [True, True]
         self.contact_since = [0.0, 0.0]
         self.ref = 0
         self.ref_pos: Vec3 = feet0[0]
         self.feet0 = feet0
+        # world position of each foot while it stands (None = free, follows kinematics)
+        self.anchor: list[Vec3 | None] = [feet0[0], feet0[1]]
+        self._anchor_settled = [True, True]
+        self._anchor_t = [0.0, 0.0]
         self.x = None  # per axis [pos, vel]
         self.last_zmp = (0.0, 0.0)
 
     def reset(self, feet: tuple[Vec3, Vec3], ref: int = 0) -> None:
         self.ref, self.ref_pos = ref, feet[ref]
+        self.anchor = [feet[0], feet[1]]
+        self._anchor_settled = [True, True]
         self.x = None
 
-    def update(self, s: SensorData, kin: KinematicState) -> Estimate:
+    def update(self, s: SensorData, kin: KinematicState, standing: tuple[bool, bool] | None = None) -> Estimate:
+        """`standing`: which feet the gait has on the ground (the controller's support
+        state: a foot is standing from its detected touchdown to its lift-off); None =
+        from the F/T contact flags."""
         p = self.p
         fts = (s.ft_left, s.ft_right)
         fz = (float(fts[0].force[2]), float(fts[1].force[2]))
@@ -145,16 +185,34 @@ class StateEstimator:
         feet[self.ref] = self.ref_pos
         o = 1 - self.ref
         # the other foot relative to the reference foot, rotated by the measured pelvis
-        # orientation (robust to the reference sole rolling on an edge)
+        # orientation (robust to the reference sole rolling on an edge) ...
         fo = np.array(self.ref_pos) + R_imu @ (kin.foot_pos[o] - ref_b)
-        feet[o] = (float(fo[0]), float(fo[1]), float(fo[2]))
+        fo_t = (float(fo[0]), float(fo[1]), float(fo[2]))
+        # ... anchored where it stands: a standing foot's world position is taken from
+        # kinematics at contact and re-taken once after `settle_s` (the sole is flat
+        # then), and held while it stands, so both support feet live in one frame
+        # with the reference foot and never drift against each other.
+        stands = self.contact[o] if standing is None else standing[o]
+        if not stands:
+            self.anchor[o] = None
+        elif self.anchor[o] is None:
+            self.anchor[o], self._anchor_settled[o] = fo_t, False
+            self._anchor_t[o] = s.t
+        elif not self._anchor_settled[o] and s.t - self._anchor_t[o] >= p.settle_s:
+            self.anchor[o], self._anchor_settled[o] = fo_t, True
+        feet[o] = self.anchor[o] if self.anchor[o] is not None else fo_t
         # switch the reference to the most loaded settled foot (its kinematic position
         # becomes its held world position: no jump of the anchor)
         com_k = pelvis + R_kin @ kin.com
         if (self.contact[o] and fz[o] > fz[self.ref] + p.switch_margin * (fz[o] + fz[self.ref])
                 and s.t - self.contact_since[o] >= p.settle_s) \
                 or not self.contact[self.ref] and self.contact[o]:
-            self.ref, self.ref_pos = o, feet[o]
+            # the new reference is loaded and flat: its kinematic position is the best
+            # value of its anchor
+            self.ref, self.ref_pos = o, fo_t
+            self.anchor[o] = fo_t
+            self._anchor_settled[o] = True
+            feet[o] = fo_t
             R_kin = Rz @ kin.foot_rot[o].T
             pelvis = np.array(self.ref_pos) - R_kin @ kin.foot_pos[o]
             com_k = pelvis + R_kin @ kin.com
@@ -195,16 +253,15 @@ class StateEstimator:
         comt = (float(com[0]), float(com[1]), float(com[2]))
         # Kalman filter on the LIP (steady-state gain)
         if self.x is None:
-            self.x = [[comt[0], 0.0], [comt[1], 0.0]]
-        A, B, K = self.A, self.B, self.K
+            self.x = [[comt[0]] + [0.0] * (self.nx - 1), [comt[1]] + [0.0] * (self.nx - 1)]
+        A, B, K, n = self._A, self._B, self._K, self.nx
         u = zmp if loaded else (comt[0], comt[1])
         vel = [0.0, 0.0]
         for a in (0, 1):
-            x0, v0 = self.x[a]
-            xp = A[0, 0] * x0 + A[0, 1] * v0 + B[0] * u[a]
-            vp = A[1, 0] * x0 + A[1, 1] * v0 + B[1] * u[a]
-            r_ = comt[a] - xp
-            self.x[a] = [xp + K[0] * r_, vp + K[1] * r_]
+            xs = self.x[a]
+            pred = [sum(A[i][j] * xs[j] for j in range(n)) + B[i] * u[a] for i in range(n)]
+            r_ = comt[a] - pred[0]
+            self.x[a] = [pred[i] + K[i] * r_ for i in range(n)]
             vel[a] = self.x[a][1]
         w = self.w
         pos = (self.x[0][0], self.x[1][0])

@@ -5,8 +5,8 @@ position, velocity and acceleration to the (possibly adjusted) landing point wit
 velocity and acceleration at the (possibly adjusted) touchdown time, so retargeting never
 jumps the velocity. The vertical motion rises to the clearance height and, in the last
 `descent_fraction` of the swing, descends to `landing_depth` below the expected ground
-(so a late touchdown keeps reaching down) — unless the landing point was retargeted and the
-foot is still more than `far_m` away, when it stays up until `min_descent_s` before
+(so a late touchdown keeps reaching down) — unless the landing point was retargeted by more
+than `far_m` (`retargeted`, m) and the foot is still more than `far_m` away, when it stays up until `min_descent_s` before
 touchdown; after the planned touchdown time it keeps descending slowly until contact. Within `freeze_s` of touchdown the plan is not changed.
 """
 from __future__ import annotations
@@ -52,7 +52,7 @@ class SwingTrajectory:
         self._T_xy = self._z_until = duration
 
     def update(self, t: float, target: tuple[float, float], ground_z: float, t_touchdown: float,
-               dt: float) -> tuple[float, float, float]:
+               dt: float, retargeted: float = 0.0) -> tuple[float, float, float]:
         """Advance to time t + dt; returns the commanded foot position."""
         rem = t_touchdown - t
         st = self.state
@@ -69,7 +69,7 @@ class SwingTrajectory:
                     _quintic(st[1][0], st[1][1], st[1][2], target[1], T)]
             descent = self.frac * self.duration
             z_top = max(self.lift_z, ground_z) + self.height
-            far = abs(target[0] - st[0][0]) + abs(target[1] - st[1][0]) > self.far
+            far = retargeted > self.far and abs(target[0] - st[0][0]) + abs(target[1] - st[1][0]) > self.far
             if rem > descent or (far and rem > self.min_descent):
                 # stay up while the foot is still far from a (re)targeted landing point
                 up = max(rem - descent, self.min_T) if rem > descent else self.min_T

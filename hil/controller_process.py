@@ -1,0 +1,837 @@
+"""``hil controller --config config/controller_process.toml``: the fixed-rate
+controller process (DESIGN §1).
+
+One thread runs the loop; per tick, in this order:
+
+1-3. ``robot.read(t)``: SYNC on every bus, drain the feedback of this tick (non-
+     blocking, bounded by the receive deadline), decode into ``SensorData``;
+6a.  state machine bookkeeping and the input safety checks (stale devices, latched
+     driver faults, non-finite samples);
+4-5. in STAND / WALK / STOPPING only: ``WalkingController.step(sensors, intent)``;
+6b.  output safety checks (limits, fall); any fault => FAULT and this very tick's
+     command is ``JointCommands.safe()``;
+7.   ``robot.write(cmd)``: the commands of this tick, before the next SYNC;
+8.   telemetry handed to the publisher thread (decimated, never blocks), status at
+     ``lcm.status_rate_hz``, operator commands drained with ``handle_timeout(0)`` and
+     acked (accepted / refused with the reason), script entries fired;
+9.   real time: sleep to the absolute deadline (``deadline += period``,
+     ``clock_nanosleep(TIMER_ABSTIME)``); lock-step: no sleep, the next tick starts
+     as soon as this one is done (the fake robot steps its physics on each SYNC).
+Lateness (wake-up after the deadline), busy time (wake-up .. end of step 8) and
+the core's compute time are measured every tick into 1-us histograms (p50 / p99 /
+max since start, published in the status); an overrun is a tick that ends after
+the next deadline (real time only; whole missed periods are skipped, counted).
+
+Real-time set-up when ``realtime.enabled`` (and permitted; one report line either
+way): ``prctl(PR_SET_TIMERSLACK)``, CPU affinity, ``mlockall``, ``SCHED_FIFO`` for the
+loop thread only (the publisher thread and LCM's receive thread are started first
+and keep the normal policy), ``sys.setswitchinterval`` short so the loop gets the GIL
+back quickly, ``gc.freeze()`` + ``gc.disable()`` after start-up with a generation-0
+collection only when the tick has ``gc_slack_us`` of slack left.
+
+Pushes are forwarded to the fake robot as ``sim_command_t`` (published from the loop
+thread, so in lock-step they precede the next SYNC); the operator's push is acked
+when the simulator acks (or refused after ``lcm.sim_ack_timeout_s``).
+
+SIGINT / SIGTERM => SHUTDOWN: ``stop_cycles`` safe ticks, then DAMPING until every
+driver reports it (bounded), then exit 0. Any exception in the loop => safe
+commands (best effort) and exit 1. The last stdout line is a JSON summary.
+"""
+from __future__ import annotations
+
+import os
+
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")   # tiny matrices: BLAS threads only add jitter
+
+import argparse  # noqa: E402
+import ctypes  # noqa: E402
+import ctypes.util  # noqa: E402
+import dataclasses  # noqa: E402
+import gc  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import signal  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+import tomllib  # noqa: E402
+import traceback  # noqa: E402
+from dataclasses import dataclass, field  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any, Callable, Sequence  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from hil.config import ConfigError, build  # noqa: E402
+from hil.control.controller import ControllerError, WalkingController  # noqa: E402
+from hil.control.params import ControllerParams  # noqa: E402
+from hil.control.types import JointCommands, SensorData  # noqa: E402
+from hil.operator import Observation, Script, ScriptEntry, ScriptError, load_script  # noqa: E402
+from hil.safety import SafetyMonitor, SafetySpec  # noqa: E402
+from hil.state_machine import (Decision, Output, State, StateMachine,  # noqa: E402
+                               StateMachineSpec, Transition)
+from lcmtypes import channels, codec  # noqa: E402
+from lcmtypes.hubo_lcm import command_ack_t  # noqa: E402
+from lcmtypes.messages import (ControllerStatus, LoopStats, LoopTiming,  # noqa: E402
+                               OperatorCommand, OperatorCommandKind, SimCommand,
+                               SimCommandKind)
+
+CLOCKS = ("realtime", "lockstep")
+
+
+def _memoize_kalman_gain() -> None:
+    """The core re-initialises on every READY -> STAND, and its estimator computes the
+    steady-state Kalman gain by iterating a filter (~30 ms here: 15 periods). The gain
+    is a pure function of (omega, dt, noise figures): memoise it in this process so
+    only the first initialisation (done during INIT, see ``_warm_up``) pays."""
+    import functools
+
+    import hil.control.estimator as est
+    f = getattr(est, "steady_state_gain", None)
+    if f is None or getattr(f, "_hil_memo", False):
+        return
+    cache: dict = {}
+
+    @functools.wraps(f)
+    def memo(*args, **kw):
+        key = (args, tuple(sorted(kw.items())))
+        if key not in cache:
+            cache[key] = f(*args, **kw)
+        return cache[key].copy()
+
+    memo._hil_memo = True
+    est.steady_state_gain = memo
+
+
+_memoize_kalman_gain()
+
+
+# =====================================================================  config
+@dataclass(frozen=True)
+class LoopSpec:
+    rate_hz: float = 500.0          # must equal the core's rate_hz (controller.toml)
+    clock: str = "lockstep"         # realtime (absolute deadlines) | lockstep (no sleep)
+    rx_deadline_ms: float = 0.0     # feedback drain deadline; 0 = the bus config's;
+    #                                 real time caps it at half the period
+    duration_s: float = 0.0         # shut down after this controller time (0 = never)
+
+
+@dataclass(frozen=True)
+class RealtimeSpec:
+    enabled: bool = True            # apply the settings below in real-time mode
+    fifo_priority: int = 80         # SCHED_FIFO priority of the loop thread (0 = keep)
+    cpu: int = -1                   # pin the loop thread to this CPU (-1 = no pinning)
+    mlockall: bool = True
+    timerslack_ns: int = 1          # prctl(PR_SET_TIMERSLACK)
+    switch_interval_us: float = 200.0   # sys.setswitchinterval
+    gc_freeze: bool = True          # gc.freeze() + gc.disable() after start-up
+    gc_slack_us: float = 800.0      # gen-0 collection only with this much slack left
+    gc_every_ticks: int = 500
+    spin_us: float = 0.0            # busy-wait the last part of the sleep (0 = none)
+
+
+@dataclass(frozen=True)
+class LcmSpec:
+    url: str = ""                   # "" = $LCM_DEFAULT_URL or the project default
+    telemetry_rate_hz: float = 100.0
+    status_rate_hz: float = 10.0
+    queue_size: int = 512           # publisher queue (full => sample dropped, counted)
+    max_commands_per_tick: int = 16
+    sim_commands: bool = True       # forward push to the fake robot (false on the robot)
+    sim_ack_timeout_s: float = 1.0
+
+
+@dataclass(frozen=True)
+class ProcessConfig:
+    controller: str                 # control core parameters (path, relative to this file)
+    buses: str                      # CAN bus configuration (path, relative to this file)
+    loop: LoopSpec = field(default_factory=LoopSpec)
+    realtime: RealtimeSpec = field(default_factory=RealtimeSpec)
+    state_machine: StateMachineSpec = field(default_factory=StateMachineSpec)
+    safety: SafetySpec = field(default_factory=SafetySpec)
+    lcm: LcmSpec = field(default_factory=LcmSpec)
+
+
+LIMITS = {
+    "loop.rate_hz": (50.0, 2000.0), "loop.rx_deadline_ms": (0.0, 1000.0),
+    "loop.duration_s": (0.0, 1e7),
+    "realtime.fifo_priority": (0, 99), "realtime.cpu": (-1, 4095),
+    "realtime.timerslack_ns": (1, 10_000_000), "realtime.switch_interval_us": (10.0, 100_000.0),
+    "realtime.gc_slack_us": (0.0, 100_000.0), "realtime.gc_every_ticks": (1, 10_000_000),
+    "realtime.spin_us": (0.0, 5000.0),
+    "state_machine.stop_cycles": (1, 10000), "state_machine.init_timeout_s": (0.01, 600.0),
+    "state_machine.init_fresh_ticks": (1, 10000), "state_machine.clear_grace_ticks": (0, 10000),
+    "state_machine.shutdown_timeout_s": (0.0, 60.0),
+    "safety.stale_ticks": (1, 10000), "safety.joint_margin_rad": (0.0, 1.0),
+    "safety.torque_limit_nm": (0.1, 10000.0), "safety.torque_saturation_ticks": (1, 10_000_000),
+    "safety.max_tilt_rad": (0.05, 3.1416), "safety.cp_fall_factor": (1.0, 20.0),
+    "lcm.telemetry_rate_hz": (0.1, 2000.0), "lcm.status_rate_hz": (0.1, 100.0),
+    "lcm.queue_size": (1, 1_000_000), "lcm.max_commands_per_tick": (1, 10000),
+    "lcm.sim_ack_timeout_s": (0.01, 60.0),
+}
+
+
+@dataclass(frozen=True)
+class LoadedConfig:
+    process: ProcessConfig
+    params: ControllerParams
+    buses: Any                      # drivers.bus_config.BusConfig
+    source: str
+
+
+def load_process_config(path: str | Path, *, clock: str | None = None,
+                        buses: str | None = None) -> LoadedConfig:
+    """Load and validate the process config, the core's parameters and the bus
+    config it names. ``ConfigError`` names the file, the field and its limit."""
+    from drivers.bus_config import ConfigError as BusConfigError
+    from drivers.bus_config import load_bus_config
+    from hil.controller_config import load_controller_params
+    path = Path(path)
+    src = str(path)
+    try:
+        with path.open("rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"config file not found: {path}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    cfg: ProcessConfig = build(ProcessConfig, data, LIMITS, src)
+    if clock is not None:
+        cfg = dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, clock=clock))
+    if cfg.loop.clock not in CLOCKS:
+        raise ConfigError(f"{src}: loop.clock = {cfg.loop.clock!r} must be one of "
+                          f"{' | '.join(CLOCKS)}")
+    if len(cfg.safety.torque_limit_nm) != 12:
+        raise ConfigError(f"{src}: safety.torque_limit_nm must have 12 values (JOINT_NAMES "
+                          f"order), got {len(cfg.safety.torque_limit_nm)}")
+    base = path.parent
+    params = load_controller_params(str(_rel(base, cfg.controller)))
+    if abs(params.rate_hz - cfg.loop.rate_hz) > 1e-9:
+        raise ConfigError(f"{src}: loop.rate_hz = {cfg.loop.rate_hz:g} differs from rate_hz = "
+                          f"{params.rate_hz:g} of {cfg.controller} (the core's dt)")
+    try:
+        bus_cfg = load_bus_config(buses if buses is not None else _rel(base, cfg.buses))
+    except BusConfigError as e:
+        raise ConfigError(str(e)) from None
+    return LoadedConfig(cfg, params, bus_cfg, src)
+
+
+def _rel(base: Path, p: str) -> Path:
+    q = Path(p)
+    return q if q.is_absolute() else base / q
+
+
+def effective_rx_deadline_ms(cfg: ProcessConfig, bus_deadline_ms: float) -> float:
+    d = cfg.loop.rx_deadline_ms or bus_deadline_ms
+    if cfg.loop.clock == "realtime":
+        d = min(d, 0.5e3 / cfg.loop.rate_hz)
+    return d
+
+
+# =====================================================================  timing
+class Histogram:
+    """Durations in microseconds, 1-us bins up to ``max_us`` (above: last bin; the
+    maximum is kept exactly). O(1) per sample, percentiles on demand."""
+
+    def __init__(self, max_us: int = 50_000):
+        self.h = np.zeros(max_us + 1, dtype=np.int64)
+        self.top = max_us
+        self.n = 0
+        self.max = 0.0
+        self.total = 0.0
+
+    def add(self, us: float) -> None:
+        i = int(us)
+        if i < 0:
+            i = 0
+        elif i > self.top:
+            i = self.top
+        self.h[i] += 1
+        self.n += 1
+        self.total += us
+        if us > self.max:
+            self.max = us
+
+    def percentile(self, q: float) -> float:
+        if self.n == 0:
+            return 0.0
+        c = np.cumsum(self.h)
+        i = int(np.searchsorted(c, math.ceil(q / 100.0 * self.n)))
+        return float(min(i, self.top))
+
+    def summary(self) -> dict:
+        return {"p50": self.percentile(50), "p99": self.percentile(99), "max": round(self.max, 1),
+                "mean": round(self.total / self.n, 1) if self.n else 0.0}
+
+
+class LoopTimer:
+    def __init__(self):
+        self.busy = Histogram()        # wake-up .. end of the tick's work
+        self.compute = Histogram()     # control core + safety (only when it runs)
+        self.lateness = Histogram()    # wake-up after the absolute deadline (real time)
+        self.overruns = 0
+        self.skipped = 0               # whole periods skipped after an overrun
+        self.gc_runs = 0
+        self.ticks = 0
+
+    def loop_stats(self) -> LoopStats:
+        b, lt = self.busy, self.lateness
+        return LoopStats(self.ticks, b.percentile(50), b.percentile(99), b.max,
+                         lt.percentile(99), lt.max, self.overruns)
+
+    def summary(self) -> dict:
+        return {"ticks": self.ticks, "busy_us": self.busy.summary(),
+                "compute_us": self.compute.summary(), "lateness_us": self.lateness.summary(),
+                "overruns": self.overruns,
+                "overrun_pct": round(100.0 * self.overruns / self.ticks, 4) if self.ticks else 0.0,
+                "skipped_periods": self.skipped, "gc_runs": self.gc_runs}
+
+
+_libc = None
+
+
+def _libc_handle():
+    global _libc
+    if _libc is None:
+        _libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+    return _libc
+
+
+class _Timespec(ctypes.Structure):
+    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+
+CLOCK_MONOTONIC, TIMER_ABSTIME = 1, 1
+
+
+class AbsoluteSleeper:
+    """Sleep until an absolute CLOCK_MONOTONIC time (``time.monotonic_ns`` base):
+    ``clock_nanosleep(TIMER_ABSTIME)`` via ctypes (GIL released), ``time.sleep`` if
+    that is unavailable; optional busy-wait for the last ``spin_us``."""
+
+    def __init__(self, spin_us: float = 0.0):
+        self.spin_ns = int(spin_us * 1000)
+        self._ts = _Timespec()
+        try:
+            self._fn = _libc_handle().clock_nanosleep
+            self._fn.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(_Timespec),
+                                 ctypes.c_void_p]
+            self._fn.restype = ctypes.c_int
+        except (AttributeError, OSError):
+            self._fn = None
+
+    def sleep_until(self, deadline_ns: int) -> None:
+        target = deadline_ns - self.spin_ns
+        if self._fn is not None:
+            ts = self._ts
+            ts.tv_sec, ts.tv_nsec = divmod(target, 1_000_000_000)
+            while self._fn(CLOCK_MONOTONIC, TIMER_ABSTIME, ctypes.byref(ts), None) == 4:  # EINTR
+                if time.monotonic_ns() >= target:
+                    break
+        else:
+            rem = (target - time.monotonic_ns()) / 1e9
+            if rem > 0:
+                time.sleep(rem)
+        if self.spin_ns:
+            while time.monotonic_ns() < deadline_ns:
+                pass
+
+
+def setup_realtime(spec: RealtimeSpec) -> list[str]:
+    """Apply the real-time settings of ``spec`` to the calling thread / process;
+    one report item per setting ('ok' or why not)."""
+    out = []
+    libc = _libc_handle()
+    try:
+        r = libc.prctl(29, ctypes.c_ulong(spec.timerslack_ns), ctypes.c_ulong(0),
+                       ctypes.c_ulong(0), ctypes.c_ulong(0))  # PR_SET_TIMERSLACK
+        out.append(f"timerslack {spec.timerslack_ns} ns: " + ("ok" if r == 0 else
+                   f"failed ({os.strerror(ctypes.get_errno())})"))
+    except AttributeError:
+        out.append("timerslack: prctl unavailable")
+    if spec.cpu >= 0:
+        try:
+            os.sched_setaffinity(0, {spec.cpu})
+            out.append(f"cpu {spec.cpu}: ok")
+        except OSError as e:
+            out.append(f"cpu {spec.cpu}: failed ({e.strerror}; allowed: "
+                       f"{sorted(os.sched_getaffinity(0))})")
+    if spec.mlockall:
+        r = libc.mlockall(1 | 2)   # MCL_CURRENT | MCL_FUTURE
+        if r == 0:
+            out.append("mlockall: ok")
+        else:
+            err = ctypes.get_errno()
+            hint = " (needs CAP_IPC_LOCK or `ulimit -l unlimited`)" if err in (1, 12) else ""
+            out.append(f"mlockall: not permitted ({os.strerror(err)}{hint})")
+    if spec.fifo_priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(spec.fifo_priority))
+            out.append(f"SCHED_FIFO {spec.fifo_priority}: ok")
+        except PermissionError:
+            out.append(f"SCHED_FIFO {spec.fifo_priority}: not permitted (needs CAP_SYS_NICE or "
+                       "an rtprio limit in /etc/security/limits.conf); running SCHED_OTHER")
+        except OSError as e:
+            out.append(f"SCHED_FIFO {spec.fifo_priority}: failed ({e.strerror})")
+    sys.setswitchinterval(spec.switch_interval_us * 1e-6)
+    out.append(f"switchinterval {spec.switch_interval_us:g} us")
+    return out
+
+
+# =====================================================================  process
+class ControllerProcess:
+    """The loop's state and one tick (``tick``); ``run`` adds the clock.
+
+    ``robot``: a ``hil.robot_io.RobotIO``; ``lc``: an LCM instance handled by this
+    thread only (the publisher thread shares it for ``publish``)."""
+
+    def __init__(self, cfg: ProcessConfig, params: ControllerParams, robot, lc, *,
+                 script: Sequence[ScriptEntry] | None = None, clock: str | None = None,
+                 controller: WalkingController | None = None,
+                 out: Callable[[str], None] | None = None):
+        from hil.lcm_bridge import CommandReceiver, TelemetryPublisher
+        self.cfg = cfg
+        self.clock = clock or cfg.loop.clock
+        if self.clock not in CLOCKS:
+            raise ValueError(f"clock must be one of {CLOCKS}, got {self.clock!r}")
+        self.params = params
+        self.rate_hz = cfg.loop.rate_hz
+        self.dt = 1.0 / self.rate_hz
+        self.robot = robot
+        self.lc = lc
+        self._print = out or (lambda s: print(s, flush=True))
+        self.ctrl = controller or WalkingController(params)
+        self.sm = StateMachine(cfg.state_machine, self.rate_hz,
+                               sim_commands=cfg.lcm.sim_commands, log=self._on_transition)
+        self.safety = SafetyMonitor(cfg.safety, params, self.ctrl.kin.q_lo, self.ctrl.kin.q_hi)
+        self.timer = LoopTimer()
+        self.publisher = TelemetryPublisher(
+            lc, decimation=TelemetryPublisher.decimation_for(self.rate_hz,
+                                                             cfg.lcm.telemetry_rate_hz),
+            queue_size=cfg.lcm.queue_size)
+        self.receiver = CommandReceiver(lc, auto_ack=False,
+                                        max_per_poll=cfg.lcm.max_commands_per_tick)
+        self._sim_ack_sub = lc.subscribe(channels.SIM_ACK, self._on_sim_ack)
+        self.script = Script(script) if script else None
+        self._safe = JointCommands.safe()
+        self.tick_index = 0
+        self.t = 0.0
+        self._status_every = max(1, int(round(self.rate_hz / cfg.lcm.status_rate_hz)))
+        self._shutdown_reason: str | None = None
+        self._sim_seq = 0
+        self._sim_ids = (time.time_ns() // 1000) & 0x3FFFFFFFFFFF
+        self._pending_push: dict[int, tuple[int, float, str]] = {}
+        self._last_timing = LoopTiming()
+        self._support = 0
+        self._support_since = 0.0
+        self.last_cmd: JointCommands = self._safe
+        self.last_sensors: SensorData | None = None
+        self.ran_control = False
+        self.commands_handled = 0
+        self.warmed_up = False
+        self.exit_code = 0
+        self.fault_count = 0
+
+    # ----------------------------------------------------------- logging
+    def _on_transition(self, tr: Transition) -> None:
+        self._print(f"hil controller: {tr}")
+        if tr.dst is State.FAULT:
+            self.fault_count += 1
+
+    def request_shutdown(self, reason: str) -> None:
+        if self._shutdown_reason is None:
+            self._shutdown_reason = reason
+
+    # ----------------------------------------------------------- one tick
+    def tick(self) -> bool:
+        """Run one tick at controller time ``tick_index * dt``; False once the state
+        machine has reached EXIT (this tick's safe command was still sent)."""
+        t = self.t = self.tick_index * self.dt
+        sm, robot = self.sm, self.robot
+        sm.begin_tick(self.tick_index, t)
+        s = robot.read(t)                                          # 1-3
+        self.last_sensors = s
+        if self._shutdown_reason is not None:
+            sm.shutdown(self._shutdown_reason)
+        # 6a: state bookkeeping and input checks
+        state = sm.state
+        if state is State.INIT:
+            act = sm.update_init(robot.all_fresh(), robot.latched(), robot.missing())
+            if act.clear:
+                self._print(f"hil controller: init: clearing latched watchdog TIMEOUT on "
+                            f"{', '.join(act.clear)}")
+                robot.clear_faults(act.clear)
+            if not self.warmed_up and sm.state is State.INIT and robot.all_fresh():
+                self._warm_up(s)
+        elif sm.monitored:
+            why = self.safety.check_devices(robot) or self.safety.check_sensors(s)
+            if why:
+                sm.fault(why)
+        if sm.state in (State.SHUTDOWN, State.DAMPING):
+            sm.update_shutdown(robot.all_damping())
+        cmd = self._safe
+        self.ran_control = False
+        if sm.output is Output.CONTROL:                            # 4-5, 6b
+            if sm.controller_reset:
+                self.ctrl.initialized = False      # re-initialise from this sample
+                self.safety.reset()
+            intent = sm.take_intent()
+            c0 = time.perf_counter_ns()
+            try:
+                c = self.ctrl.step(s, intent)
+            except ControllerError as e:
+                sm.fault(f"controller: {e}")
+            except Exception as e:  # noqa: BLE001 - IK / numerics: fail safe, keep running
+                sm.fault(f"controller exception: {type(e).__name__}: {e}")
+            else:
+                why = self.safety.check_output(s, c, self.ctrl.telemetry)
+                if why:
+                    sm.fault(why)
+                else:
+                    sm.after_control(self.ctrl.walking)
+                    cmd = c
+                    self.ran_control = True
+            self.timer.compute.add((time.perf_counter_ns() - c0) * 1e-3)
+        try:                                                       # 7
+            robot.write(cmd)
+        except ValueError as e:       # the encoder refuses NaN/inf: nothing half-sent
+            sm.fault(f"command not encodable: {e}")
+            cmd = self._safe
+            self.ran_control = False
+            robot.write(cmd)
+        self.last_cmd = cmd
+        # 8: telemetry, status, commands, script
+        if self.ran_control:
+            tel = self.ctrl.telemetry
+            self.publisher.submit(tel, s, self._last_timing, tick=self.tick_index)
+            if tel.support != self._support:
+                self._support, self._support_since = tel.support, t
+        if self.tick_index % self._status_every == 0:
+            self.publish_status()
+        for oc in self.receiver.poll():
+            self.handle_command(oc, source="lcm")
+        if self._pending_push:
+            self._expire_pushes()
+        if self.script is not None and not self.script.done:
+            self._run_script()
+        if self.cfg.loop.duration_s and t >= self.cfg.loop.duration_s:
+            self.request_shutdown(f"duration {self.cfg.loop.duration_s:g} s reached")
+        self.tick_index += 1
+        return not sm.done
+
+    def _warm_up(self, s: SensorData) -> None:
+        """First calls of the core are slow (lazy imports, caches): run it once on an
+        INIT sample so the first STAND tick keeps its deadline; then re-initialise."""
+        self.warmed_up = True
+        try:
+            for _ in range(3):
+                self.ctrl.step(s, self.sm.take_intent())
+        except Exception:  # noqa: BLE001 - only warming caches
+            pass
+        self.ctrl.initialized = False
+
+    # ----------------------------------------------------------- commands
+    def handle_command(self, oc: OperatorCommand, source: str = "lcm") -> Decision:
+        d = self.sm.command(oc)
+        self.commands_handled += 1
+        if d.estop_frame:
+            self.robot.estop()
+        if d.clear_faults:
+            self.robot.clear_faults()
+        what = oc.command.value
+        if oc.command is OperatorCommandKind.WALK:
+            what += f" steps={oc.steps} step_length={oc.step_length:g}"
+        elif oc.push is not None:
+            what += f" {oc.push.impulse_ns:g} Ns {oc.push.direction} {oc.push.duration_s:g} s"
+        if d.forward_push and d.accepted:
+            rid = self._forward_push(oc, source)
+            self._print(f"hil controller: [tick {self.tick_index} t={self.t:.3f}] {source} {what}: "
+                        f"forwarded to the simulator (sim request {rid})")
+            return d
+        self._print(f"hil controller: [tick {self.tick_index} t={self.t:.3f}] {source} {what}: "
+                    + ("accepted" if d.accepted else "REFUSED") + (f" ({d.reason})" if d.reason else ""))
+        if source == "lcm":
+            self.receiver.ack(oc, d.accepted, d.reason)
+        return d
+
+    def _forward_push(self, oc: OperatorCommand, source: str) -> int:
+        self._sim_ids += 1
+        rid = self._sim_ids
+        sc = SimCommand(SimCommandKind.PUSH, rid, oc.push)
+        self._sim_seq += 1
+        # from the loop thread: in lock-step it precedes the next SYNC on the wire
+        self.lc.publish(channels.SIM_COMMAND, codec.sim_command_to_lcm(sc, seq=self._sim_seq).encode())
+        self._pending_push[rid] = (oc.request_id, time.monotonic() + self.cfg.lcm.sim_ack_timeout_s,
+                                   source)
+        return rid
+
+    def _on_sim_ack(self, channel: str, data: bytes) -> None:
+        try:
+            a = codec.ack_from_lcm(command_ack_t.decode(data))
+        except Exception:  # noqa: BLE001
+            return
+        p = self._pending_push.pop(a.request_id, None)
+        if p is None:
+            return
+        op_rid, _, source = p
+        why = a.reason or "applied by the simulator"
+        self._print(f"hil controller: [tick {self.tick_index} t={self.t:.3f}] push: simulator "
+                    + ("accepted" if a.accepted else "REFUSED") + f" ({why})")
+        if source == "lcm":
+            self.receiver.ack(op_rid, a.accepted, why)
+
+    def _expire_pushes(self) -> None:
+        now = time.monotonic()
+        for rid, (op_rid, deadline, source) in list(self._pending_push.items()):
+            if now > deadline:
+                del self._pending_push[rid]
+                why = (f"push refused: no simulator answered on {channels.SIM_ACK} within "
+                       f"{self.cfg.lcm.sim_ack_timeout_s:g} s")
+                self._print(f"hil controller: {why}")
+                if source == "lcm":
+                    self.receiver.ack(op_rid, False, why)
+
+    def _run_script(self) -> None:
+        tel = self.ctrl.telemetry
+        o = Observation(self.t, self.sm.state.value, self.ctrl.steps_completed, tel.support,
+                        self._support_since, self.sm.entered_t)
+        for e in self.script.poll(o):
+            if e.command == "shutdown":
+                self._print(f"hil controller: [tick {self.tick_index} t={self.t:.3f}] script shutdown")
+                self.request_shutdown("script: shutdown")
+                continue
+            self.handle_command(e.operator_command(), source="script")
+
+    # ----------------------------------------------------------- status
+    def status(self) -> ControllerStatus:
+        return ControllerStatus(self.sm.state.value, self.sm.state_code, self.sm.fault_reason,
+                                self.robot.status_devices(), self.timer.loop_stats(), self.t,
+                                self.tick_index, self.publisher.stats.dropped)
+
+    def publish_status(self) -> None:
+        self.publisher.submit_status(self.status())
+
+    def summary(self) -> dict:
+        return {"state": self.sm.state.value, "fault_reason": self.sm.fault_reason,
+                "faults": self.fault_count, "t": round(self.t, 4), "clock": self.clock,
+                "rate_hz": self.rate_hz, "steps_completed": self.ctrl.steps_completed,
+                "transitions": [str(tr) for tr in self.sm.transitions[-50:]],
+                "loop": self.timer.summary(), "telemetry": dataclasses.asdict(self.publisher.stats),
+                "commands": dataclasses.asdict(self.receiver.stats),
+                "exit_code": self.exit_code}
+
+    # ----------------------------------------------------------- the loop
+    def run(self, max_ticks: int = 0, rt_report: Callable[[list[str]], None] | None = None) -> int:
+        """Tick until EXIT (or ``max_ticks``); returns the exit code."""
+        rt = self.cfg.realtime
+        gc_on = rt.gc_freeze and rt.enabled
+        if self.clock == "realtime" and rt.enabled:
+            report = setup_realtime(rt)
+            if rt_report:
+                rt_report(report)
+        elif rt.enabled:   # lock-step: only the GIL hand-back (the publisher thread)
+            sys.setswitchinterval(rt.switch_interval_us * 1e-6)
+        if gc_on:
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+        timer = self.timer
+        try:
+            if self.clock == "lockstep":
+                self._run_lockstep(max_ticks, gc_on)
+            else:
+                self._run_realtime(max_ticks, gc_on)
+        except BaseException as e:  # noqa: BLE001 - any exception => stop commands
+            self.exit_code = 1 if not isinstance(e, KeyboardInterrupt) else 130
+            self._print(f"hil controller: exception in the loop: {type(e).__name__}: {e}")
+            if not isinstance(e, KeyboardInterrupt):
+                self._print(traceback.format_exc().rstrip())
+            self._emergency_stop()
+        finally:
+            if gc_on:
+                gc.enable()
+                gc.unfreeze()
+        del timer
+        return self.exit_code
+
+    def _emergency_stop(self) -> None:
+        n = self.cfg.state_machine.stop_cycles
+        for _ in range(n):
+            try:
+                self.robot.read(self.t)
+                self.robot.write(self._safe)
+            except Exception:  # noqa: BLE001 - best effort
+                try:
+                    self.robot.write(self._safe)
+                except Exception:  # noqa: BLE001
+                    break
+        self._print(f"hil controller: {n} stop cycles sent after the exception")
+
+    def _run_lockstep(self, max_ticks: int, gc_on: bool) -> None:
+        timer = self.timer
+        every = self.cfg.realtime.gc_every_ticks
+        clock = time.perf_counter_ns
+        last = clock()
+        running = True
+        while running:
+            running = self.tick()
+            now = clock()
+            timer.busy.add((now - last) * 1e-3)
+            timer.lateness.add(0.0)
+            timer.ticks += 1
+            self._last_timing = LoopTiming(0.0, (now - last) * 1e-3, 0)
+            if gc_on and timer.ticks % every == 0:
+                gc.collect(0)
+                timer.gc_runs += 1
+                now = clock()
+            last = now
+            if max_ticks and timer.ticks >= max_ticks:
+                break
+
+    def _run_realtime(self, max_ticks: int, gc_on: bool) -> None:
+        timer = self.timer
+        rt = self.cfg.realtime
+        sleeper = AbsoluteSleeper(rt.spin_us)
+        period = int(round(1e9 / self.rate_hz))
+        gc_slack = int(rt.gc_slack_us * 1000)
+        every = rt.gc_every_ticks
+        now_ns = time.monotonic_ns
+        t0 = now_ns() + period
+        deadline = t0
+        running = True
+        since_gc = 0
+        while running:
+            sleeper.sleep_until(deadline)
+            wake = now_ns()
+            late = wake - deadline
+            # controller time is the deadline's, so skipped periods advance it too
+            self.tick_index = (deadline - t0) // period
+            running = self.tick()
+            end = now_ns()
+            busy = end - wake
+            timer.busy.add(busy * 1e-3)
+            timer.lateness.add(late * 1e-3)
+            timer.ticks += 1
+            deadline += period
+            if end > deadline:
+                timer.overruns += 1
+                if end > deadline + period:             # whole periods lost: skip them
+                    n = (end - deadline) // period
+                    deadline += n * period
+                    timer.skipped += n
+            self._last_timing = LoopTiming(late * 1e-3, busy * 1e-3, timer.overruns)
+            since_gc += 1
+            if gc_on and since_gc >= every and deadline - now_ns() > gc_slack:
+                gc.collect(0)
+                timer.gc_runs += 1
+                since_gc = 0
+            if max_ticks and timer.ticks >= max_ticks:
+                break
+
+    def close(self) -> None:
+        try:
+            self.publish_status()
+            self.publisher.close(2.0)
+        finally:
+            self.receiver.close()
+            if self._sim_ack_sub is not None:
+                self.lc.unsubscribe(self._sim_ack_sub)
+                self._sim_ack_sub = None
+
+
+# =====================================================================  main
+DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "config" / "controller_process.toml"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="hil controller", description="fixed-rate controller process "
+                                 "over the CAN buses (read, estimate, control, safety, write, LCM)")
+    ap.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
+    ap.add_argument("--clock", choices=CLOCKS, default=None, help="override loop.clock")
+    ap.add_argument("--buses", default=None, help="override the bus config file")
+    ap.add_argument("--port-base", type=int, default=None,
+                    help="udp_multicast buses on ports BASE, BASE+1, ... (unique per run)")
+    ap.add_argument("--lcm-url", default=None, help="override lcm.url")
+    ap.add_argument("--script", default=None, help="TOML command script (see hil.operator)")
+    ap.add_argument("--duration", type=float, default=None, help="override loop.duration_s")
+    ap.add_argument("--max-ticks", type=int, default=0)
+    ap.add_argument("--telemetry-rate", type=float, default=None, help="override lcm.telemetry_rate_hz")
+    ap.add_argument("--no-rt", action="store_true", help="skip the real-time set-up")
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    a = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    say = (lambda s: print(s, flush=True))
+    try:
+        lc_cfg = load_process_config(a.config, clock=a.clock, buses=a.buses)
+        cfg = lc_cfg.process
+        lcm_spec = cfg.lcm
+        if a.lcm_url is not None:
+            lcm_spec = dataclasses.replace(lcm_spec, url=a.lcm_url)
+        if a.telemetry_rate is not None:
+            if not 0.1 <= a.telemetry_rate <= 2000:
+                raise ConfigError(f"--telemetry-rate = {a.telemetry_rate:g} is outside [0.1, 2000]")
+            lcm_spec = dataclasses.replace(lcm_spec, telemetry_rate_hz=a.telemetry_rate)
+        loop = cfg.loop
+        if a.duration is not None:
+            if not (math.isfinite(a.duration) and a.duration >= 0):
+                raise ConfigError(f"--duration = {a.duration}: must be >= 0")
+            loop = dataclasses.replace(loop, duration_s=a.duration)
+        rt = cfg.realtime
+        if a.no_rt:
+            rt = dataclasses.replace(rt, enabled=False)
+        cfg = dataclasses.replace(cfg, lcm=lcm_spec, loop=loop, realtime=rt)
+        script = load_script(a.script) if a.script else None
+        buses = lc_cfg.buses
+        if a.port_base is not None:
+            buses = buses.with_ports(a.port_base)
+        deadline = effective_rx_deadline_ms(cfg, buses.host.rx_deadline_ms)
+        buses = dataclasses.replace(buses, host=dataclasses.replace(buses.host,
+                                                                    rx_deadline_ms=deadline))
+    except (ConfigError, ScriptError, ValueError) as e:
+        print(f"hil controller: error: {e}", file=sys.stderr)
+        return 2
+
+    import can
+    import lcm
+
+    from drivers.robot_bus import RobotBus
+    from hil.robot_io import CanRobotIO
+    url = channels.resolve_url(cfg.lcm.url or None)
+    try:
+        bus = RobotBus(buses)
+    except (can.CanError, OSError) as e:
+        print(f"hil controller: error: {e}", file=sys.stderr)
+        return 1
+    robot = CanRobotIO(bus)
+    proc = None
+    try:
+        lc = lcm.LCM(url)
+        proc = ControllerProcess(cfg, lc_cfg.params, robot, lc, script=script, out=say)
+        say(f"hil controller: ready clock={proc.clock} rate={cfg.loop.rate_hz:g}Hz "
+            f"buses={','.join(b.name for b in buses.buses)} rx_deadline={deadline:g}ms lcm={url} "
+            f"d_inf={proc.safety.d_inf:.3f}m cp_fall={proc.safety.cp_limit:.3f}m"
+            + (f" script={len(script)} entries" if script else ""))
+        if proc.clock == "lockstep":
+            say("hil controller: real-time set-up skipped (lock-step clock)")
+        elif not cfg.realtime.enabled:
+            say("hil controller: real-time set-up skipped (--no-rt / realtime.enabled = false)")
+
+        def on_signal(signum, frame):
+            proc.request_shutdown(f"signal {signal.Signals(signum).name}")
+
+        for sg in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sg, on_signal)
+        rc = proc.run(a.max_ticks, rt_report=lambda r: say("hil controller: real-time: " + "; ".join(r)))
+    finally:
+        if proc is not None:
+            proc.close()
+        robot.close()
+    print(json.dumps(proc.summary(), separators=(",", ":")), flush=True)
+    return rc
+
+
+if __name__ == "__main__":   # run the importable module (typed config needs its globals)
+    from hil.controller_process import main as _main
+    sys.exit(_main())

@@ -1,0 +1,545 @@
+"""End-to-end HIL run: the fake robot and the controller as separate processes,
+talking only CAN (udp_multicast, hop_limit 0) and LCM (udpm, ttl=0), inside a
+private network namespace (``hil netns``; re-executed there automatically).
+
+    python -m hil.hil_run [--clock lockstep|realtime] [--steps N] [--push-impulse NS]
+                          [--push-direction left] [--plot FILE.png] [--json]
+
+Sequence: stand -> walk in place -> a lateral push (30 Ns by default) during a
+swing of the pushed side, forwarded by the controller to the fake robot as a
+``sim_command_t`` -> stop -> stand -> controller shutdown (stop cycles, damping).
+Then: a summary (survived from the simulator's ground truth, steps, max
+delta_xi_eos, loop timing) and a Fig. 8 plot from the LCM log recorded by
+``lcm-logger`` during the run.
+
+- ``--clock lockstep`` (default): the fake robot advances one control period per
+  SYNC, the controller does not sleep: deterministic, faster than real time. The
+  commands are a controller-side script (``hil controller --script``), fired at
+  exact ticks. A refused ``hil cmd clear`` checks the live LCM command path.
+- ``--clock realtime``: physics at wall-clock pace, the controller on absolute
+  500 Hz deadlines (SCHED_FIFO etc. when permitted); the same sequence is sent live
+  over LCM like an operator (``--commands lcm``, the default there).
+
+Every wait is bounded (``--timeout`` overall); on any error or timeout every child
+process group is killed. Exit status: 0 the run completed (survived or not: see
+the summary), 1 the run failed (a process died, timeout), 126 no namespace.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import select
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+from hil import netns
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "config"
+
+
+class RunError(RuntimeError):
+    pass
+
+
+# ---------------------------------------------------------------- TOML out
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ValueError(f"cannot write {v} to TOML")
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def toml_dumps(d: dict, inline: set[str] = frozenset()) -> str:
+    """A small TOML writer (scalars, arrays, tables, arrays of tables; keys in
+    ``inline`` written as inline tables)."""
+    out: list[str] = []
+
+    def table(prefix: str, t: dict) -> None:
+        scalars = {k: v for k, v in t.items() if not _is_table(k, v, inline)
+                   and not _is_table_array(v)}
+        for k, v in scalars.items():
+            out.append(f"{k} = {_toml_value(v)}")
+        for k, v in t.items():
+            name = f"{prefix}.{k}" if prefix else k
+            if _is_table(k, v, inline):
+                out.append("")
+                out.append(f"[{name}]")
+                table(name, v)
+            elif _is_table_array(v):
+                for item in v:
+                    out.append("")
+                    out.append(f"[[{name}]]")
+                    table(name, item)
+
+    table("", d)
+    return "\n".join(out).lstrip("\n") + "\n"
+
+
+def _is_table(k: str, v: Any, inline: set[str]) -> bool:
+    return isinstance(v, dict) and k not in inline
+
+
+def _is_table_array(v: Any) -> bool:
+    return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
+
+
+# ---------------------------------------------------------------- children
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen
+    lines: list[str] = field(default_factory=list)
+    err: list[str] = field(default_factory=list)
+    echo: bool = False
+
+    def __post_init__(self) -> None:
+        self._cond = threading.Condition()
+        self._threads = [threading.Thread(target=self._pump, args=(self.proc.stdout, self.lines, True),
+                                          daemon=True),
+                         threading.Thread(target=self._pump, args=(self.proc.stderr, self.err, False),
+                                          daemon=True)]
+        for t in self._threads:
+            t.start()
+
+    def _pump(self, stream, sink: list[str], is_out: bool) -> None:
+        for line in iter(stream.readline, ""):
+            with self._cond:
+                sink.append(line.rstrip("\n"))
+                self._cond.notify_all()
+            if self.echo and is_out and not line.startswith("{"):
+                print(f"  [{self.name}] {line.rstrip()}", flush=True)
+        stream.close()
+
+    def wait_line(self, needle: str, timeout_s: float) -> str:
+        end = time.monotonic() + timeout_s
+        with self._cond:
+            i = 0
+            while True:
+                while i < len(self.lines):
+                    if needle in self.lines[i]:
+                        return self.lines[i]
+                    i += 1
+                if self.proc.poll() is not None:
+                    self._cond.wait(0.2)       # let the pumps finish
+                    if not any(needle in ln for ln in self.lines[i:]):
+                        raise RunError(f"{self.name} exited ({self.proc.returncode}) before "
+                                       f"{needle!r}: {self.tail()}")
+                    continue
+                rem = end - time.monotonic()
+                if rem <= 0:
+                    raise RunError(f"{self.name}: no {needle!r} within {timeout_s:g} s: {self.tail()}")
+                self._cond.wait(min(rem, 0.5))
+
+    def tail(self, n: int = 8) -> str:
+        return " | ".join((self.lines + self.err)[-n:])
+
+    def last_json(self) -> dict | None:
+        for ln in reversed(self.lines):
+            if ln.startswith("{"):
+                try:
+                    return json.loads(ln)
+                except ValueError:
+                    return None
+        return None
+
+    def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 10.0) -> int | None:
+        """Signal the child's process group, SIGKILL after ``timeout_s``."""
+        p = self.proc
+        if p.poll() is None:
+            try:
+                os.killpg(p.pid, sig)
+            except ProcessLookupError:
+                pass
+            try:
+                p.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.kill()
+        for t in self._threads:
+            t.join(2.0)
+        return p.returncode
+
+    def kill(self) -> None:
+        try:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+        try:
+            self.proc.wait(5.0)
+        except subprocess.TimeoutExpired:
+            pass
+
+
+def _spawn(name: str, argv: list[str], env: dict, echo: bool, cpu: int | None = None) -> Child:
+    p = subprocess.Popen(argv, cwd=ROOT, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, start_new_session=True)
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(p.pid, {cpu})
+        except OSError:
+            pass
+    return Child(name, p, echo=echo)
+
+
+# ---------------------------------------------------------------- the run
+def _sequence(a: argparse.Namespace) -> list[dict]:
+    """The command script: stand, walk in place, push, stop, stand, shutdown."""
+    side = "left" if a.push_direction in ("left", "forward") else "right"
+    seq: list[dict] = [{"command": "stand"},
+                       {"command": "walk", "when_state": "stand", "for_s": a.stand_s,
+                        "steps": 0, "step_length": a.step_length}]
+    if a.push_impulse > 0:
+        seq.append({"command": "push", "after_steps": a.push_after_steps, "swing": side,
+                    "swing_delay_s": a.push_swing_delay, "impulse_ns": a.push_impulse,
+                    "direction": a.push_direction, "duration_s": a.push_duration})
+    seq.append({"command": "stop", "after_steps": a.steps})
+    seq.append({"command": "shutdown", "when_state": "stand", "for_s": a.stand_s})
+    return seq
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m hil.hil_run", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
+    ap.add_argument("--commands", choices=("script", "lcm"), default=None,
+                    help="controller-side script (default lockstep) or live LCM commands "
+                    "(default realtime)")
+    ap.add_argument("--steps", type=int, default=10, help="steps before stop (default 10)")
+    ap.add_argument("--step-length", type=float, default=0.0)
+    ap.add_argument("--stand-s", type=float, default=1.0, help="standing time before the walk "
+                    "and before the shutdown (s)")
+    ap.add_argument("--push-impulse", type=float, default=30.0, help="N*s (0 = no push)")
+    ap.add_argument("--push-direction", choices=("left", "right", "forward", "backward"),
+                    default="left")
+    ap.add_argument("--push-duration", type=float, default=0.1)
+    ap.add_argument("--push-after-steps", type=int, default=4)
+    ap.add_argument("--push-swing-delay", type=float, default=0.3,
+                    help="s into the single support of the pushed side")
+    ap.add_argument("--plot", default="hil_run_fig8.png", help="Fig. 8 output ('' = none)")
+    ap.add_argument("--log", default=None, help="LCM log file (default in the work dir)")
+    ap.add_argument("--workdir", default=None, help="keep configs and logs here")
+    ap.add_argument("--lcm-port", type=int, default=7667)
+    ap.add_argument("--telemetry-rate", type=float, default=100.0)
+    ap.add_argument("--no-rt", action="store_true", help="realtime: skip SCHED_FIFO etc.")
+    ap.add_argument("--sim-cpu", type=int, default=0, help="realtime: pin the fake robot (-1 = no)")
+    ap.add_argument("--timeout", type=float, default=300.0, help="overall bound (s)")
+    ap.add_argument("--quiet", action="store_true", help="do not echo the children's lines")
+    ap.add_argument("--json", action="store_true", help="last stdout line is one JSON object")
+    return ap
+
+
+def _check(a: argparse.Namespace) -> None:
+    if not 1 <= a.steps <= 200:
+        raise SystemExit(f"--steps must be in 1..200, got {a.steps}")
+    if a.push_impulse and not (0 < a.push_impulse <= 200):
+        raise SystemExit(f"--push-impulse must be in (0, 200] Ns, got {a.push_impulse}")
+    if a.push_impulse and not a.push_after_steps < a.steps:
+        raise SystemExit(f"--push-after-steps ({a.push_after_steps}) must be < --steps ({a.steps})")
+    if not 1.0 <= a.timeout <= 3600:
+        raise SystemExit(f"--timeout must be in 1..3600 s, got {a.timeout}")
+    if not 1024 <= a.lcm_port <= 65535:
+        raise SystemExit(f"--lcm-port must be in 1024..65535, got {a.lcm_port}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    a = build_parser().parse_args(argv)
+    _check(a)
+    if not netns.inside():
+        why = netns.unavailable_reason()
+        if why:
+            print(f"hil run: error: {why}", file=sys.stderr)
+            return netns.EXIT_UNAVAILABLE
+        sys.stdout.flush()
+        # re-execute inside a private namespace (exec: signals and status pass through)
+        os.execvp("unshare", netns.wrap([sys.executable, "-m", "hil.hil_run", *argv]))
+    try:
+        res = run(a)
+    except RunError as e:
+        print(f"hil run: error: {e}", file=sys.stderr)
+        if a.json:
+            print(json.dumps({"ok": False, "error": str(e)}))
+        return 1
+    print_summary(res)
+    if a.json:
+        print(json.dumps(res, separators=(",", ":")))
+    return 0
+
+
+def run(a: argparse.Namespace) -> dict:
+    import lcm
+
+    from hil.monitoring import LcmLogger
+    from lcmtypes import channels
+    t_start = time.monotonic()
+    deadline = t_start + a.timeout
+
+    def remaining(cap: float) -> float:
+        rem = deadline - time.monotonic()
+        if rem <= 0:
+            raise RunError(f"overall timeout of {a.timeout:g} s reached")
+        return min(cap, rem)
+
+    commands = a.commands or ("script" if a.clock == "lockstep" else "lcm")
+    work = Path(a.workdir) if a.workdir else Path(tempfile.mkdtemp(prefix="hil_run_"))
+    work.mkdir(parents=True, exist_ok=True)
+    url = channels.udpm_url(a.lcm_port)
+    log_path = Path(a.log) if a.log else work / "run.lcmlog"
+    env = dict(os.environ, LCM_DEFAULT_URL=url, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1",
+               PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH"))
+                                          if p))
+    # ---- configs
+    with open(CONFIG / "sim_can.toml", "rb") as fh:
+        sim = tomllib.load(fh)
+    sim["buses"] = str(CONFIG / "buses.toml")
+    sim["plant"] = {"factory": "sim_target.lcm_sim_bridge:bridged_robot_sim",
+                    "args": {"url": url, "gt_rate_hz": 50.0, "gantry": True}}
+    sim.setdefault("clock", {})["mode"] = a.clock
+    sim.setdefault("run", {}).update({"idle_timeout_s": 10.0, "duration_s": 0.0, "max_steps": 0})
+    (work / "sim.toml").write_text(toml_dumps(sim, inline={"args"}))
+    seq = _sequence(a)
+    script_path = work / "script.toml"
+    script_path.write_text(toml_dumps({"command": seq}))
+    from hil.operator import load_script
+    entries = load_script(script_path)                       # validated before any start
+    ctrl_argv = [sys.executable, "-m", "hil.controller_process", "--config",
+                 str(CONFIG / "controller_process.toml"), "--clock", a.clock, "--lcm-url", url,
+                 "--telemetry-rate", str(a.telemetry_rate)]
+    if commands == "script":
+        ctrl_argv += ["--script", str(script_path)]
+    if a.no_rt:
+        ctrl_argv.append("--no-rt")
+    sim_argv = [sys.executable, "-m", "sim_target.hil_sim", "--config", str(work / "sim.toml")]
+
+    children: list[Child] = []
+    logger = LcmLogger(log_path, url)
+    lc = lcm.LCM(url)
+    echo = not a.quiet
+    info: dict[str, Any] = {"clock": a.clock, "commands": commands, "workdir": str(work),
+                            "log": str(log_path), "lcm_url": url}
+    try:
+        logger.start()
+        logger.sync(lc, remaining(10.0))
+        sim_c = _spawn("sim", sim_argv, env, echo,
+                       a.sim_cpu if a.clock == "realtime" and a.sim_cpu >= 0 else None)
+        children.append(sim_c)
+        sim_c.wait_line("hil sim: ready", remaining(60.0))
+        ctl = _spawn("controller", ctrl_argv, env, echo)
+        children.append(ctl)
+        ctl.wait_line("hil controller: ready", remaining(60.0))
+        info["lcm_check"] = _check_lcm_path(url, env, remaining)
+        if commands == "lcm":
+            _drive_over_lcm(lc, entries, ctl, remaining, a)
+        else:
+            _watch(lc, ctl, remaining)
+        rc = ctl.proc.wait(remaining(30.0))
+        ctl.stop()
+        info["controller_rc"] = rc
+        info["controller"] = ctl.last_json()
+        if rc != 0 or info["controller"] is None:
+            raise RunError(f"controller exited with {rc}: {ctl.tail(12)}")
+        sim_c.stop(signal.SIGTERM, remaining(20.0))
+        info["sim"] = sim_c.last_json()
+        info["sim_lines"] = [ln for ln in sim_c.lines if ln.startswith("hil sim:")][-10:]
+        try:
+            logger.sync(lc, remaining(5.0))
+        except (TimeoutError, RuntimeError) as e:
+            info["log_warning"] = f"final sync: {e}"
+    finally:
+        for c in children:
+            if c.proc.poll() is None:
+                c.kill()
+        logger.stop()
+    info.update(analyse_log(log_path))
+    c = info["controller"]
+    info["steps"] = c.get("steps_completed", 0)
+    info["final_state"] = c.get("state")
+    info["fault_reason"] = c.get("fault_reason", "")
+    info["loop"] = c.get("loop")
+    info["survived"] = bool(info["survived_truth"] and c.get("state") == "exit"
+                            and c.get("faults", 1) == 0 and info["steps"] >= a.steps)
+    if a.plot:
+        from hil.plot import plot_fig8, series_from_log
+        s = series_from_log(log_path)
+        title = (f"HIL {a.clock}: walk in place, {a.push_impulse:g} Ns {a.push_direction} push; "
+                 f"survived={info['survived']}")
+        info["plot"] = str(plot_fig8(s, a.plot, title=title))
+    info["wall_s"] = round(time.monotonic() - t_start, 2)
+    info["ok"] = True
+    return info
+
+
+def _check_lcm_path(url: str, env: dict, remaining) -> dict:
+    """`hil cmd clear` must come back refused with a reason (nothing to clear)."""
+    r = subprocess.run([sys.executable, "-m", "hil.operator", "cmd", "--url", url, "--timeout", "2",
+                        "clear"], cwd=ROOT, env=env, capture_output=True, text=True,
+                       timeout=remaining(30.0))
+    ok = r.returncode == 1 and "refused" in r.stderr
+    return {"command": "hil cmd clear", "rc": r.returncode, "refused_as_expected": ok,
+            "reason": (r.stderr or r.stdout).strip()}
+
+
+def _watch(lc, ctl: Child, remaining) -> None:
+    """Script mode: wait for the controller to exit; a FAULT that lasts (the robot
+    fell) ends the run early with SIGINT (stop cycles, damping, exit)."""
+    from hil.lcm_bridge import MessageCollector
+    from lcmtypes import channels
+    col = MessageCollector(lc, channels.STATUS, maxlen=4)
+    fault_since = None
+    try:
+        while ctl.proc.poll() is None:
+            col.drain()
+            lc.handle_timeout(int(1000 * remaining(0.2)))
+            if col.messages:
+                st = col.messages[-1]
+                if st.state == "fault":
+                    fault_since = fault_since or time.monotonic()
+                    if time.monotonic() - fault_since > 2.0:
+                        os.killpg(ctl.proc.pid, signal.SIGINT)
+                        ctl.proc.wait(remaining(30.0))
+                        return
+                else:
+                    fault_since = None
+    finally:
+        col.close()
+
+
+def _drive_over_lcm(lc, entries, ctl: Child, remaining, a) -> None:
+    """LCM mode: evaluate the script here on the controller's telemetry and status,
+    send each command like an operator (CommandClient, bounded ack wait)."""
+    from hil.lcm_bridge import CommandClient, MessageCollector
+    from hil.operator import Observation, Script
+    from lcmtypes import channels
+    script = Script(entries)
+    st_col = MessageCollector(lc, channels.STATUS, maxlen=4)
+    tel_col = MessageCollector(lc, channels.TELEMETRY, maxlen=64)
+    client = CommandClient(lc)
+    state, state_since, t = "init", 0.0, 0.0
+    steps, support, support_since = 0, 0, 0.0
+    fault_since = None
+    try:
+        while ctl.proc.poll() is None:
+            lc.handle_timeout(int(1000 * remaining(0.05)))
+            for _ in range(2000):
+                if lc.handle_timeout(0) <= 0:
+                    break
+            for m in tel_col.messages:
+                tel = m.telemetry
+                t = max(t, tel.t)
+                steps = tel.steps_completed
+                if tel.support != support:
+                    support, support_since = tel.support, tel.t
+            tel_col.messages.clear()
+            for st in st_col.messages:
+                t = max(t, st.t)
+                if st.state != state:
+                    state, state_since = st.state, st.t
+            st_col.messages.clear()
+            if state == "fault":
+                fault_since = fault_since or time.monotonic()
+                if time.monotonic() - fault_since > 2.0:
+                    os.killpg(ctl.proc.pid, signal.SIGINT)
+                    return
+                continue
+            for e in script.poll(Observation(t, state, steps, support, support_since, state_since)):
+                if e.command == "shutdown":
+                    os.killpg(ctl.proc.pid, signal.SIGINT)
+                    return
+                ack = client.send(e.operator_command(), timeout_s=min(2.0, remaining(2.0)), retries=1)
+                print(f"hil run: {e.describe()}: {'accepted' if ack.accepted else 'REFUSED'}"
+                      + (f" ({ack.reason})" if ack.reason else ""), flush=True)
+                if not ack.accepted:
+                    raise RunError(f"{e.describe()} refused: {ack.reason}")
+    finally:
+        client.close()
+        st_col.close()
+        tel_col.close()
+
+
+def analyse_log(path: Path) -> dict:
+    """Ground truth, telemetry and status numbers from the LCM log."""
+    import lcm
+
+    from lcmtypes.hubo_lcm import controller_status_t, controller_telemetry_t, sim_ground_truth_t
+    fp = {controller_telemetry_t._get_packed_fingerprint(): "tel",
+          controller_status_t._get_packed_fingerprint(): "status",
+          sim_ground_truth_t._get_packed_fingerprint(): "truth"}
+    n = {"tel": 0, "status": 0, "truth": 0}
+    fallen_t = None
+    max_dxi = [0.0, 0.0]
+    max_cp_err = 0.0
+    truth_t = 0.0
+    pushes = 0
+    log = lcm.EventLog(str(path), "r")
+    try:
+        for ev in log:
+            kind = fp.get(bytes(ev.data[:8]))
+            if ev.channel == "HUBO_SIM_CMD":
+                pushes += 1
+            if kind is None:
+                continue
+            n[kind] += 1
+            if kind == "truth":
+                g = sim_ground_truth_t.decode(ev.data)
+                truth_t = max(truth_t, g.sim_time)
+                if g.fallen and fallen_t is None:
+                    fallen_t = g.sim_time
+            elif kind == "tel":
+                m = controller_telemetry_t.decode(ev.data)
+                for k in (0, 1):
+                    if abs(m.delta_xi_eos[k]) > abs(max_dxi[k]):
+                        max_dxi[k] = m.delta_xi_eos[k]
+                max_cp_err = max(max_cp_err, math.hypot(m.cp[0] - m.cp_ref[0], m.cp[1] - m.cp_ref[1]))
+    finally:
+        log.close()
+    if n["truth"] == 0:
+        raise RunError(f"{path}: no ground truth from the simulator in the log")
+    return {"messages": n, "sim_commands": pushes, "survived_truth": fallen_t is None,
+            "fallen_at_s": fallen_t, "sim_time_s": round(truth_t, 3),
+            "max_delta_xi_eos_m": [round(v, 4) for v in max_dxi],
+            "max_cp_error_m": round(max_cp_err, 4)}
+
+
+def print_summary(r: dict) -> None:
+    lp = r.get("loop") or {}
+    b, c, lt = lp.get("busy_us", {}), lp.get("compute_us", {}), lp.get("lateness_us", {})
+    word = "SURVIVED" if r["survived"] else "FELL / FAILED"
+    print(f"hil run ({r['clock']}, commands: {r['commands']}): {word}")
+    print(f"  ground truth: fallen={'no' if r['survived_truth'] else 'YES at %.2f s' % r['fallen_at_s']}"
+          f", sim time {r['sim_time_s']:.2f} s, wall {r['wall_s']:.1f} s")
+    print(f"  controller: final state {r['final_state']}, steps {r['steps']}"
+          + (f", fault: {r['fault_reason']}" if r.get("fault_reason") else ""))
+    print(f"  max delta_xi_eos (x, y): {r['max_delta_xi_eos_m']} m; max CP error "
+          f"{r['max_cp_error_m']:.3f} m; sim commands {r['sim_commands']}")
+    print(f"  loop: {lp.get('ticks', 0)} ticks; tick busy p50/p99/max {b.get('p50')}/{b.get('p99')}/"
+          f"{b.get('max')} us; core compute p50/p99/max {c.get('p50')}/{c.get('p99')}/{c.get('max')} us;"
+          f" lateness p50/p99/max {lt.get('p50')}/{lt.get('p99')}/{lt.get('max')} us; overruns "
+          f"{lp.get('overruns')} ({lp.get('overrun_pct')} %)")
+    chk = r.get("lcm_check", {})
+    print(f"  LCM command path: {chk.get('command')} -> rc {chk.get('rc')} "
+          f"({'refused as expected' if chk.get('refused_as_expected') else 'UNEXPECTED'}: "
+          f"{chk.get('reason')})")
+    if r.get("plot"):
+        print(f"  Fig. 8 plot: {r['plot']} (log {r['log']})")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,77 @@
+"""``hil netns -- CMD ...``: run CMD in a private network namespace.
+
+``unshare -rn`` (a user namespace mapping the caller to root, and a new network
+namespace), then ``ip link set lo up multicast on`` and ``ip route add 224.0.0.0/4
+dev lo``: inside, the only interface is the loopback, multicast works on it, and no
+udp_multicast CAN frame or udpm LCM datagram can leave the machine (nor collide
+with another run's ports: each namespace has its own). The command replaces this
+process (exec), so signals reach it directly and its exit status is ours.
+
+Exit status 126 with a one-line reason when the namespace cannot be made (unshare
+or ip missing, user namespaces disabled, seccomp in a container, ...).
+``HIL_NETNS=1`` is set inside.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from typing import Sequence
+
+SETUP = "ip link set lo up multicast on && ip route add 224.0.0.0/4 dev lo"
+ENV_FLAG = "HIL_NETNS"
+EXIT_UNAVAILABLE = 126
+
+
+def inside() -> bool:
+    """True in a namespace made by this module (HIL_NETNS=1)."""
+    return os.environ.get(ENV_FLAG) == "1"
+
+
+def unavailable_reason(timeout_s: float = 20.0) -> str | None:
+    """None if a private namespace with multicast on lo can be made here, else why not."""
+    for tool, pkg in (("unshare", "util-linux"), ("ip", "iproute2")):
+        if shutil.which(tool) is None:
+            return f"{tool} is not installed (package {pkg})"
+    try:
+        r = subprocess.run(["unshare", "-rn", "sh", "-c", SETUP], capture_output=True, text=True,
+                           timeout=timeout_s, stdin=subprocess.DEVNULL)
+    except subprocess.TimeoutExpired:
+        return f"unshare -rn did not finish within {timeout_s:g} s"
+    except OSError as e:
+        return f"cannot run unshare: {e}"
+    if r.returncode != 0:
+        err = (r.stderr or "").strip().splitlines()
+        msg = err[-1] if err else f"exit status {r.returncode}"
+        hint = ""
+        if "Operation not permitted" in msg or "Permission denied" in msg:
+            hint = (" (unprivileged user namespaces disabled? try sysctl "
+                    "kernel.unprivileged_userns_clone=1 / user.max_user_namespaces, or run in a "
+                    "container with CAP_SYS_ADMIN)")
+        return f"unshare -rn not permitted here: {msg}{hint}"
+    return None
+
+
+def wrap(argv: Sequence[str]) -> list[str]:
+    """The command line that runs ``argv`` inside a fresh private namespace."""
+    if not argv:
+        raise ValueError("no command given")
+    return ["unshare", "-rn", "sh", "-c", f'{SETUP} && {ENV_FLAG}=1 exec "$0" "$@"', *argv]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if args and args[0] == "--":
+        args = args[1:]
+    if not args or args[0] in ("-h", "--help"):
+        print("usage: hil netns -- CMD [ARGS...]\n\n" + __doc__.split("\n\n", 1)[1].strip())
+        return 0 if args else 2
+    why = unavailable_reason()
+    if why:
+        print(f"hil netns: error: {why}", file=sys.stderr)
+        return EXIT_UNAVAILABLE
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os.execvp("unshare", wrap(args))
+    return 0  # pragma: no cover - exec does not return

@@ -22,6 +22,7 @@ LIMITS = {
     "max_late_touchdown": (0.0, 0.5),
     "ankle_height": (0.0, 0.3),
     "fdc_gain": (0.0, 0.01),
+    "cps_resync_error": (0.0, 1.0),
     "fdc_time_constant": (0.05, 100.0),
     "fdc_max": (0.0, 0.1),
     "gait.step_time": (0.3, 3.0),

@@ -21,6 +21,8 @@ Lateness (wake-up after the deadline), busy time (wake-up .. end of step 8) and
 the core's compute time are measured every tick into 1-us histograms (p50 / p99 /
 max since start, published in the status); an overrun is a tick that ends after
 the next deadline (real time only; whole missed periods are skipped, counted).
+The one INIT tick that warms the core up (first calls are slow) is left out of the
+statistics and reported as ``warmup_ms``; the clock is re-anchored after it.
 
 Real-time set-up when ``realtime.enabled`` (and permitted; one report line either
 way): ``prctl(PR_SET_TIMERSLACK)``, CPU affinity, ``mlockall``, ``SCHED_FIFO`` for the
@@ -111,8 +113,9 @@ _memoize_kalman_gain()
 class LoopSpec:
     rate_hz: float = 500.0          # must equal the core's rate_hz (controller.toml)
     clock: str = "lockstep"         # realtime (absolute deadlines) | lockstep (no sleep)
-    rx_deadline_ms: float = 0.0     # feedback drain deadline; 0 = the bus config's;
-    #                                 real time caps it at half the period
+    rx_deadline_ms: float = 0.0     # lock-step feedback drain deadline (0 = bus config's)
+    realtime_rx_deadline_ms: float = 1.0  # real time: the drain's share of the period
+    #                                       (0 = bus config's; capped at 90 % of the period)
     duration_s: float = 0.0         # shut down after this controller time (0 = never)
 
 
@@ -154,6 +157,7 @@ class ProcessConfig:
 
 LIMITS = {
     "loop.rate_hz": (50.0, 2000.0), "loop.rx_deadline_ms": (0.0, 1000.0),
+    "loop.realtime_rx_deadline_ms": (0.0, 1000.0),
     "loop.duration_s": (0.0, 1e7),
     "realtime.fifo_priority": (0, 99), "realtime.cpu": (-1, 4095),
     "realtime.timerslack_ns": (1, 10_000_000), "realtime.switch_interval_us": (10.0, 100_000.0),
@@ -222,10 +226,10 @@ def _rel(base: Path, p: str) -> Path:
 
 
 def effective_rx_deadline_ms(cfg: ProcessConfig, bus_deadline_ms: float) -> float:
-    d = cfg.loop.rx_deadline_ms or bus_deadline_ms
     if cfg.loop.clock == "realtime":
-        d = min(d, 0.5e3 / cfg.loop.rate_hz)
-    return d
+        d = cfg.loop.realtime_rx_deadline_ms or bus_deadline_ms
+        return min(d, 0.9e3 / cfg.loop.rate_hz)
+    return cfg.loop.rx_deadline_ms or bus_deadline_ms
 
 
 # =====================================================================  timing
@@ -273,6 +277,15 @@ class LoopTimer:
         self.skipped = 0               # whole periods skipped after an overrun
         self.gc_runs = 0
         self.ticks = 0
+        self.worst: list[tuple[float, int]] = []   # (busy us, tick) of the slowest ticks
+
+    def note(self, busy_us: float, tick: int) -> None:
+        """Keep the 5 slowest ticks (cheap: only when a tick beats the fifth)."""
+        w = self.worst
+        if len(w) < 5 or busy_us > w[-1][0]:
+            w.append((round(busy_us, 1), tick))
+            w.sort(reverse=True)
+            del w[5:]
 
     def loop_stats(self) -> LoopStats:
         b, lt = self.busy, self.lateness
@@ -284,7 +297,8 @@ class LoopTimer:
                 "compute_us": self.compute.summary(), "lateness_us": self.lateness.summary(),
                 "overruns": self.overruns,
                 "overrun_pct": round(100.0 * self.overruns / self.ticks, 4) if self.ticks else 0.0,
-                "skipped_periods": self.skipped, "gc_runs": self.gc_runs}
+                "skipped_periods": self.skipped, "gc_runs": self.gc_runs,
+                "slowest_ticks": [{"tick": k, "busy_us": b} for b, k in self.worst]}
 
 
 _libc = None
@@ -429,6 +443,8 @@ class ControllerProcess:
         self.ran_control = False
         self.commands_handled = 0
         self.warmed_up = False
+        self.warmup_ms = 0.0
+        self._untimed = False
         self.exit_code = 0
         self.fault_count = 0
 
@@ -523,12 +539,15 @@ class ControllerProcess:
         """First calls of the core are slow (lazy imports, caches): run it once on an
         INIT sample so the first STAND tick keeps its deadline; then re-initialise."""
         self.warmed_up = True
+        w0 = time.perf_counter()
         try:
             for _ in range(3):
                 self.ctrl.step(s, self.sm.take_intent())
         except Exception:  # noqa: BLE001 - only warming caches
             pass
         self.ctrl.initialized = False
+        self.warmup_ms = (time.perf_counter() - w0) * 1e3
+        self._untimed = True       # this INIT tick is not part of the loop statistics
 
     # ----------------------------------------------------------- commands
     def handle_command(self, oc: OperatorCommand, source: str = "lcm") -> Decision:
@@ -676,7 +695,12 @@ class ControllerProcess:
         while running:
             running = self.tick()
             now = clock()
+            if self._untimed:
+                self._untimed = False
+                last = now
+                continue
             timer.busy.add((now - last) * 1e-3)
+            timer.note((now - last) * 1e-3, self.tick_index - 1)
             timer.lateness.add(0.0)
             timer.ticks += 1
             self._last_timing = LoopTiming(0.0, (now - last) * 1e-3, 0)
@@ -709,10 +733,16 @@ class ControllerProcess:
             running = self.tick()
             end = now_ns()
             busy = end - wake
+            deadline += period
+            if self._untimed:                           # the warm-up tick: re-anchor
+                self._untimed = False
+                n = max(0, (end - deadline) // period + 1)
+                deadline += n * period
+                continue
             timer.busy.add(busy * 1e-3)
+            timer.note(busy * 1e-3, self.tick_index - 1)
             timer.lateness.add(late * 1e-3)
             timer.ticks += 1
-            deadline += period
             if end > deadline:
                 timer.overruns += 1
                 if end > deadline + period:             # whole periods lost: skip them

@@ -111,6 +111,7 @@ class Child:
     lines: list[str] = field(default_factory=list)
     err: list[str] = field(default_factory=list)
     echo: bool = False
+    notes: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self._cond = threading.Condition()
@@ -189,15 +190,24 @@ class Child:
             pass
 
 
-def _spawn(name: str, argv: list[str], env: dict, echo: bool, cpu: int | None = None) -> Child:
+def _spawn(name: str, argv: list[str], env: dict, echo: bool, cpu: int | None = None,
+           fifo: int = 0) -> Child:
     p = subprocess.Popen(argv, cwd=ROOT, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, start_new_session=True)
+    c = Child(name, p, echo=echo)
     if cpu is not None:
         try:
             os.sched_setaffinity(p.pid, {cpu})
-        except OSError:
-            pass
-    return Child(name, p, echo=echo)
+            c.notes.append(f"cpu {cpu}")
+        except OSError as e:
+            c.notes.append(f"cpu {cpu}: {e.strerror}")
+    if fifo:
+        try:
+            os.sched_setscheduler(p.pid, os.SCHED_FIFO, os.sched_param(fifo))
+            c.notes.append(f"SCHED_FIFO {fifo}")
+        except OSError as e:
+            c.notes.append(f"SCHED_FIFO {fifo}: not permitted ({e.strerror})")
+    return c
 
 
 # ---------------------------------------------------------------- the run
@@ -240,6 +250,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--telemetry-rate", type=float, default=100.0)
     ap.add_argument("--no-rt", action="store_true", help="realtime: skip SCHED_FIFO etc.")
     ap.add_argument("--sim-cpu", type=int, default=0, help="realtime: pin the fake robot (-1 = no)")
+    ap.add_argument("--sim-fifo", type=int, default=70,
+                    help="realtime: SCHED_FIFO priority of the fake robot (0 = no; the "
+                    "controller runs at 80)")
     ap.add_argument("--timeout", type=float, default=300.0, help="overall bound (s)")
     ap.add_argument("--quiet", action="store_true", help="do not echo the children's lines")
     ap.add_argument("--json", action="store_true", help="last stdout line is one JSON object")
@@ -336,11 +349,18 @@ def run(a: argparse.Namespace) -> dict:
     info: dict[str, Any] = {"clock": a.clock, "commands": commands, "workdir": str(work),
                             "log": str(log_path), "lcm_url": url}
     try:
+        # a stale file of the same name would confuse the logger's sync barrier (it
+        # scans from the old size while lcm-logger truncates): remove it first
+        log_path.unlink(missing_ok=True)
         logger.start()
         logger.sync(lc, remaining(10.0))
-        sim_c = _spawn("sim", sim_argv, env, echo,
-                       a.sim_cpu if a.clock == "realtime" and a.sim_cpu >= 0 else None)
+        rt = a.clock == "realtime"
+        sim_c = _spawn("sim", sim_argv, env, echo, a.sim_cpu if rt and a.sim_cpu >= 0 else None,
+                       a.sim_fifo if rt and not a.no_rt else 0)
         children.append(sim_c)
+        if sim_c.notes:
+            info["sim_sched"] = sim_c.notes
+            print(f"hil run: fake robot: {'; '.join(sim_c.notes)}", flush=True)
         sim_c.wait_line("hil sim: ready", remaining(60.0))
         ctl = _spawn("controller", ctrl_argv, env, echo)
         children.append(ctl)
@@ -367,6 +387,10 @@ def run(a: argparse.Namespace) -> dict:
         for c in children:
             if c.proc.poll() is None:
                 c.kill()
+            try:
+                (work / f"{c.name}.out").write_text("\n".join(c.lines + ["--- stderr"] + c.err) + "\n")
+            except OSError:
+                pass
         logger.stop()
     info.update(analyse_log(log_path))
     c = info["controller"]

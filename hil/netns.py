@@ -2,7 +2,9 @@
 
 ``unshare -rn`` (a user namespace mapping the caller to root, and a new network
 namespace), then ``ip link set lo up multicast on`` and ``ip route add 224.0.0.0/4
-dev lo``: inside, the only interface is the loopback, multicast works on it, and no
+dev lo``. Run by root, ``unshare -n`` alone (no user namespace): the command keeps
+the real capabilities, so the controller's SCHED_FIFO and mlockall still work
+inside (in a user namespace they are refused). Inside, the only interface is the loopback, multicast works on it, and no
 udp_multicast CAN frame or udpm LCM datagram can leave the machine (nor collide
 with another run's ports: each namespace has its own). The command replaces this
 process (exec), so signals reach it directly and its exit status is ours.
@@ -29,16 +31,25 @@ def inside() -> bool:
     return os.environ.get(ENV_FLAG) == "1"
 
 
-def unavailable_reason(timeout_s: float = 20.0) -> str | None:
+def unshare_args(user_ns: bool | None = None) -> list[str]:
+    """``unshare -n`` for root (keeps real-time privileges), ``unshare -rn`` otherwise
+    (``user_ns`` forces the choice; ``HIL_NETNS_USERNS=1`` forces -rn)."""
+    if user_ns is None:
+        user_ns = os.geteuid() != 0 or os.environ.get("HIL_NETNS_USERNS") == "1"
+    return ["unshare", "-rn"] if user_ns else ["unshare", "-n"]
+
+
+def unavailable_reason(timeout_s: float = 20.0, user_ns: bool | None = None) -> str | None:
     """None if a private namespace with multicast on lo can be made here, else why not."""
     for tool, pkg in (("unshare", "util-linux"), ("ip", "iproute2")):
         if shutil.which(tool) is None:
             return f"{tool} is not installed (package {pkg})"
+    cmd = unshare_args(user_ns)
     try:
-        r = subprocess.run(["unshare", "-rn", "sh", "-c", SETUP], capture_output=True, text=True,
+        r = subprocess.run([*cmd, "sh", "-c", SETUP], capture_output=True, text=True,
                            timeout=timeout_s, stdin=subprocess.DEVNULL)
     except subprocess.TimeoutExpired:
-        return f"unshare -rn did not finish within {timeout_s:g} s"
+        return f"{' '.join(cmd)} did not finish within {timeout_s:g} s"
     except OSError as e:
         return f"cannot run unshare: {e}"
     if r.returncode != 0:
@@ -49,15 +60,16 @@ def unavailable_reason(timeout_s: float = 20.0) -> str | None:
             hint = (" (unprivileged user namespaces disabled? try sysctl "
                     "kernel.unprivileged_userns_clone=1 / user.max_user_namespaces, or run in a "
                     "container with CAP_SYS_ADMIN)")
-        return f"unshare -rn not permitted here: {msg}{hint}"
+        return f"{' '.join(cmd)} not permitted here: {msg}{hint}"
     return None
 
 
-def wrap(argv: Sequence[str]) -> list[str]:
+def wrap(argv: Sequence[str], user_ns: bool | None = None) -> list[str]:
     """The command line that runs ``argv`` inside a fresh private namespace."""
     if not argv:
         raise ValueError("no command given")
-    return ["unshare", "-rn", "sh", "-c", f'{SETUP} && {ENV_FLAG}=1 exec "$0" "$@"', *argv]
+    return [*unshare_args(user_ns), "sh", "-c", f'{SETUP} && export {ENV_FLAG}=1 && exec "$0" "$@"',
+            *argv]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -312,11 +312,36 @@ class WalkingController:
         elif self._stop_requested and seg.phase in (Phase.STAND, Phase.STOP):
             self._stop_requested = False
 
+    def resync_cps(self, t: float, est: Estimate) -> bool:
+        """Re-seed the CPS pattern from the measured state when the CP error is large.
+
+        The CPS is a feed-forward pattern: after a push it keeps heading for the plan
+        while the robot's CP is elsewhere, and CPT saturates trying to pull the robot
+        back onto an unreachable reference. At support changes (lift-off, touchdown) a
+        CP error above `cps_resync_error` restarts the pattern from the measured COM
+        state (propagated dT_CPT ahead under the measured ZMP by eq. 6), so eq. 5 plans
+        from where the robot is; the adjustors then see the real remaining error."""
+        p = self.p
+        ref = self._delay[0].cp
+        if p.cps_resync_error <= 0 or math.hypot(est.cp[0] - ref[0], est.cp[1] - ref[1]) < p.cps_resync_error:
+            return False
+        self.cps.reset(est.com[:2], est.com_vel)
+        self._delay.clear()
+        plan = self.plan
+        out = None
+        for i in range(self.n_delay + 1):
+            tau = t + i * self.dt
+            sc = plan.segments[plan.index_at(tau, self.k)]
+            out = self.cps.step(sc.xi_eos, sc.t_end - tau)
+            self._delay.append(out)
+        return True
+
     def _begin_step(self, k: int, t: float, est: Estimate) -> None:
         seg = self.plan.segments[k]
         self._step_base = (k, seg.t_end, seg.xi_eos, seg.target)
         self._touchdown = False
         self._late = 0.0
+        self.resync_cps(t, est)
         sw = seg.swing
         self._lift_z = float(est.feet[sw][2])
         self.swing.start(t, tuple(float(v) for v in est.feet[sw]), seg.ssp_time)
@@ -335,6 +360,7 @@ class WalkingController:
             print(f"land k={k} t={t:.3f} target={seg.target} landed={f}")
         plan.rebase_after_landing(k, f[:2])
         self.steps_completed += 1
+        self.resync_cps(t, est)
 
     def _adjust_step(self, k: int, t: float, est: Estimate, czmp, dP) -> None:
         p = self.p

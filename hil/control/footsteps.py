@@ -222,14 +222,21 @@ class FootstepPlan:
         if dd != (0.0, 0.0) or dt != 0.0:
             self.recompute()
 
-    def rebase_after_landing(self, k: int, landed: Point) -> None:
+    def rebase_after_landing(self, k: int, landed: Point, replan_error: float = 0.03) -> None:
         """The swing foot of step k landed at `landed` (not exactly at its target)."""
         s = self.segments[k]
         err = (landed[0] - s.target[0], landed[1] - s.target[1])
         s.target = landed
-        # the next step stands on the landed foot: its ZMP moves with the landing error;
-        # later landing targets stay where planned (errors do not accumulate)
-        if k + 1 < len(self.segments) and self.segments[k + 1].phase == Phase.STEP:
+        if math.hypot(err[0], err[1]) > replan_error:
+            # far from the target (an adjustment the swing could not finish, an obstacle):
+            # re-plan the following steps from where the foot is
+            for s2 in self.segments[k + 1:]:
+                if s2.phase == Phase.STEP:
+                    s2.zmp = (s2.zmp[0] + err[0], s2.zmp[1] + err[1])
+                    s2.target = (s2.target[0] + err[0], s2.target[1] + err[1])
+        elif k + 1 < len(self.segments) and self.segments[k + 1].phase == Phase.STEP:
+            # the next step stands on the landed foot: its ZMP moves with the small landing
+            # error; later landing targets stay where planned (errors do not accumulate)
             s2 = self.segments[k + 1]
             s2.zmp = (s2.zmp[0] + err[0], s2.zmp[1] + err[1])
         self._refresh_rest_zmp()

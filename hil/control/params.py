@@ -39,6 +39,7 @@ class ControllerParams:
     fdc_gain: float = 0.0005            # m/(N*s), foot force difference control
     fdc_time_constant: float = 1.0      # s, leak of the height difference
     fdc_max: float = 0.03               # m
+    cps_resync_error: float = 0.05      # m, CP error that re-seeds the CPS at support changes (0 = never)
     use_step_time: bool = True
     use_step_position: bool = True
     gait: GaitParams = field(default_factory=GaitParams)

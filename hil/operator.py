@@ -171,7 +171,7 @@ def load_script(path: str | Path) -> list[ScriptEntry]:
 
 
 class Script:
-    """Fires the entries in order, each when its triggers hold."""
+    """Fires the entries in order, each when its triggers hold, one per poll."""
 
     def __init__(self, entries: Sequence[ScriptEntry]):
         self.entries = list(entries)
@@ -201,14 +201,15 @@ class Script:
         return True
 
     def poll(self, o: Observation) -> list[ScriptEntry]:
-        out = []
-        while not self.done and self._ready(self.entries[self.index], o):
-            e = self.entries[self.index]
-            self.index += 1
-            self._last_fire_t = o.t
-            self.fired.append((o.t, e))
-            out.append(e)
-        return out
+        """The entry due now (at most one per call: the next one is judged on an
+        observation taken after this one has been acted on)."""
+        if self.done or not self._ready(self.entries[self.index], o):
+            return []
+        e = self.entries[self.index]
+        self.index += 1
+        self._last_fire_t = o.t
+        self.fired.append((o.t, e))
+        return [e]
 
 
 # =====================================================================  hil cmd

@@ -267,13 +267,27 @@ class WalkingController:
         lim = (p.servo.ankle_pitch_limit, p.servo.ankle_roll_limit)
         for f in (0, 1):
             ip, ir = _ANKLE[f]
+            roll_w, pitch_w = _tilt(est.feet_rot[f])
             if in_ssp and f == seg.swing:
+                # swing foot held flat in the world (IMU x kinematics), not relative to
+                # the shank: the body tilts about the torque-controlled stance ankle
                 cmd.kp[ip] = cmd.kp[ir] = p.servo.swing_ankle_kp
                 cmd.kd[ip] = cmd.kd[ir] = p.servo.swing_ankle_kd
+                cmd.q_des[ip] = float(s.q[ip]) - pitch_w
+                cmd.q_des[ir] = float(s.q[ir]) - roll_w
                 cmd.qd_des[ip] = cmd.qd_des[ir] = 0.0
                 continue
             tf = to_foot_frame(tau_w[f], est.feet_rot[f])
-            tf = limit_to_sole(tf, F[f][2], self._sole_x, self._sole_y)
+            tilt = max(abs(roll_w), abs(pitch_w))
+            if tilt > p.landing_tilt:
+                # landing orientation control (IV-A): a sole that is not flat (an edge,
+                # a block) touches only along a line; keep its CoP near the sole centre
+                # so the compliant ankle lets it settle instead of rolling it over
+                sx = (p.sole.offset_x - p.landing_cop_range, p.sole.offset_x + p.landing_cop_range)
+                sy = (-p.landing_cop_range, p.landing_cop_range)
+                tf = limit_to_sole(tf, F[f][2], sx, sy)
+            else:
+                tf = limit_to_sole(tf, F[f][2], self._sole_x, self._sole_y)
             tp, tr = ankle_joint_torques(tf, float(s.q[ir]))
             tp = min(lim[0], max(-lim[0], tp))
             tr = min(lim[1], max(-lim[1], tr))
@@ -416,3 +430,8 @@ class WalkingController:
 
 def _yaw(R) -> float:
     return math.atan2(R[1, 0], R[0, 0])
+
+
+def _tilt(R) -> tuple[float, float]:
+    """(roll, pitch) of a sole rotation (x-y-z fixed-axis angles)."""
+    return math.atan2(R[2, 1], R[2, 2]), -math.asin(max(-1.0, min(1.0, R[2, 0])))

@@ -234,37 +234,53 @@ def effective_rx_deadline_ms(cfg: ProcessConfig, bus_deadline_ms: float) -> floa
 
 # =====================================================================  timing
 class Histogram:
-    """Durations in microseconds, 1-us bins up to ``max_us`` (above: last bin; the
-    maximum is kept exactly). O(1) per sample, percentiles on demand."""
+    """Durations in microseconds: 1-us bins up to ``fine_us``, 100-us bins up to
+    ``max_us`` (above: the last bin; the maximum is kept exactly). O(1) per sample;
+    percentiles on demand from one cumulative sum (~6000 bins: ~10 us)."""
 
-    def __init__(self, max_us: int = 50_000):
-        self.h = np.zeros(max_us + 1, dtype=np.int64)
-        self.top = max_us
+    COARSE_US = 100
+
+    def __init__(self, fine_us: int = 5000, max_us: int = 100_000):
+        self.fine = fine_us
+        self.nbins = fine_us + (max_us - fine_us) // self.COARSE_US + 1
+        self.h = np.zeros(self.nbins, dtype=np.int64)
         self.n = 0
         self.max = 0.0
         self.total = 0.0
 
+    def _bin(self, us: float) -> int:
+        if us < self.fine:
+            return int(us) if us > 0 else 0
+        i = self.fine + int((us - self.fine) // self.COARSE_US)
+        return i if i < self.nbins else self.nbins - 1
+
+    def _value(self, i: int) -> float:
+        return float(i if i < self.fine else self.fine + (i - self.fine) * self.COARSE_US)
+
     def add(self, us: float) -> None:
-        i = int(us)
-        if i < 0:
-            i = 0
-        elif i > self.top:
-            i = self.top
-        self.h[i] += 1
+        self.h[self._bin(us)] += 1
         self.n += 1
         self.total += us
         if us > self.max:
             self.max = us
 
-    def percentile(self, q: float) -> float:
+    def percentiles(self, qs: Sequence[float]) -> list[float]:
+        """Lower bin edges of the q-th percentiles (capped at the exact maximum)."""
         if self.n == 0:
-            return 0.0
+            return [0.0 for _ in qs]
         c = np.cumsum(self.h)
-        i = int(np.searchsorted(c, math.ceil(q / 100.0 * self.n)))
-        return float(min(i, self.top))
+        out = []
+        for q in qs:
+            i = int(np.searchsorted(c, max(1, math.ceil(q / 100.0 * self.n))))
+            out.append(min(self._value(i), self.max))
+        return out
+
+    def percentile(self, q: float) -> float:
+        return self.percentiles((q,))[0]
 
     def summary(self) -> dict:
-        return {"p50": self.percentile(50), "p99": self.percentile(99), "max": round(self.max, 1),
+        p50, p99 = self.percentiles((50, 99))
+        return {"p50": p50, "p99": p99, "max": round(self.max, 1),
                 "mean": round(self.total / self.n, 1) if self.n else 0.0}
 
 
@@ -289,8 +305,8 @@ class LoopTimer:
 
     def loop_stats(self) -> LoopStats:
         b, lt = self.busy, self.lateness
-        return LoopStats(self.ticks, b.percentile(50), b.percentile(99), b.max,
-                         lt.percentile(99), lt.max, self.overruns)
+        b50, b99 = b.percentiles((50, 99))
+        return LoopStats(self.ticks, b50, b99, b.max, lt.percentile(99), lt.max, self.overruns)
 
     def summary(self) -> dict:
         return {"ticks": self.ticks, "busy_us": self.busy.summary(),
@@ -432,6 +448,9 @@ class ControllerProcess:
         self.t = 0.0
         self._status_every = max(1, int(round(self.rate_hz / cfg.lcm.status_rate_hz)))
         self._shutdown_reason: str | None = None
+        self._shutdown_wall: float | None = None
+        sp = cfg.state_machine
+        self._shutdown_wall_limit = 2.0 * (sp.stop_cycles / self.rate_hz + sp.shutdown_timeout_s) + 1.0
         self._sim_seq = 0
         self._sim_ids = (time.time_ns() // 1000) & 0x3FFFFFFFFFFF
         self._pending_push: dict[int, tuple[int, float, str]] = {}
@@ -472,7 +491,8 @@ class ControllerProcess:
         # 6a: state bookkeeping and input checks
         state = sm.state
         if state is State.INIT:
-            act = sm.update_init(robot.all_fresh(), robot.latched(), robot.missing())
+            act = sm.update_init(robot.all_fresh(), robot.latched(fresh_only=True),
+                                 robot.missing())
             if act.clear:
                 self._print(f"hil controller: init: clearing latched watchdog TIMEOUT on "
                             f"{', '.join(act.clear)}")
@@ -485,6 +505,12 @@ class ControllerProcess:
                 sm.fault(why)
         if sm.state in (State.SHUTDOWN, State.DAMPING):
             sm.update_shutdown(robot.all_damping())
+            if self._shutdown_wall is None:
+                self._shutdown_wall = time.monotonic()
+            elif sm.state is not State.EXIT and time.monotonic() - self._shutdown_wall > \
+                    self._shutdown_wall_limit:
+                sm.force_exit(f"shutdown took more than {self._shutdown_wall_limit:.1f} s of wall "
+                              "time (is the robot answering?)")
         cmd = self._safe
         self.ran_control = False
         if sm.output is Output.CONTROL:                            # 4-5, 6b

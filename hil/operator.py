@@ -43,6 +43,7 @@ import argparse
 import dataclasses
 import itertools
 import math
+import os
 import sys
 import time
 import tomllib
@@ -399,7 +400,7 @@ def render_lines(m: ConsoleModel, now: float | None = None, width: int = 100) ->
         out.append(f"fault: {st.fault_reason or '-'}")
         lp = st.loop
         pct = 100.0 * lp.overruns / lp.ticks if lp.ticks else 0.0
-        out.append(f"loop:  compute p50 {lp.compute_us_p50:6.0f} us  p99 {lp.compute_us_p99:6.0f}"
+        out.append(f"loop:  tick (read..LCM) p50 {lp.compute_us_p50:5.0f} us p99 {lp.compute_us_p99:5.0f}"
                    f"  max {lp.compute_us_max:6.0f} | lateness p99 {lp.lateness_us_p99:5.0f}"
                    f"  max {lp.lateness_us_max:6.0f} us | overruns {lp.overruns} ({pct:.2f} %)"
                    f" | telemetry drops {st.telemetry_drops}")
@@ -530,8 +531,11 @@ def console_main(argv: Sequence[str] | None = None, lc=None) -> int:
                 link.pump(int(1000 * min(a.interval, max(0.0, (end or math.inf) - time.monotonic()))))
                 print("\n".join(render_lines(model)), flush=True)
                 print("-" * 40, flush=True)
-        except KeyboardInterrupt:
-            pass
+        except (KeyboardInterrupt, BrokenPipeError):
+            try:
+                sys.stdout = open(os.devnull, "w")   # no second error at exit
+            except OSError:
+                pass
         return 0
     import curses
 

@@ -7,7 +7,7 @@ robot, or python-can ``virtual`` in tests). Tests wrap it to inject faults (NaN
 samples, out-of-range joints) without touching the drivers.
 
 Per-tick queries read the device objects' attributes directly (no allocation of
-the ``BusHealth`` snapshot, which is built only for the ~10 Hz status).
+the ``BusHealth`` snapshot, which is built only once a second for the status).
 """
 from __future__ import annotations
 
@@ -34,7 +34,7 @@ class RobotIO(Protocol):
 
     def stale(self, max_age_ticks: int) -> list[tuple[str, int]]: ...
 
-    def latched(self) -> dict[str, str]: ...
+    def latched(self, fresh_only: bool = False) -> dict[str, str]: ...
 
     def all_damping(self) -> bool: ...
 
@@ -51,6 +51,9 @@ class CanRobotIO:
         self.bus = bus
         self.devices = list(bus.devices)
         self.motors = [m for m in bus.motors if m is not None]
+        self.health_every = 10          # status calls between BusHealth snapshots (1 Hz)
+        self._status_calls = 0
+        self._errs: dict[str, int] | None = None
 
     # ---------------------------------------------------------------- tick
     def read(self, t: float) -> SensorData:
@@ -83,10 +86,14 @@ class CanRobotIO:
                 out.append((d.label, d.age_ticks))
         return out
 
-    def latched(self) -> dict[str, str]:
-        """Joints with a latched driver fault -> fault name (TIMEOUT = watchdog)."""
+    def latched(self, fresh_only: bool = False) -> dict[str, str]:
+        """Joints with a latched driver fault -> fault name (TIMEOUT = watchdog).
+        ``fresh_only``: only drivers whose feedback of this tick arrived (the fault bit
+        of a stale driver is old news, e.g. just after a CLEAR_FAULT)."""
         out: dict[str, str] = {}
         for m in self.motors:
+            if fresh_only and m.age_ticks != 0:
+                continue
             if m.latched:
                 if m.fb_status & p.FbStatus.TIMEOUT:
                     out[m.joint] = "TIMEOUT"
@@ -100,12 +107,16 @@ class CanRobotIO:
         return all(m.ever_fresh and m.reported_mode == JointMode.DAMPING for m in self.motors)
 
     def status_devices(self) -> list[StatusDevice]:
-        """Per device: age, missed samples, error frames of its bus (status rate only:
-        builds the ``BusHealth`` snapshot)."""
-        h = self.bus.health()
-        errs = {b.name: b.error_frames for b in h.buses}
-        return [StatusDevice(d.label, int(d.age_ticks), int(d.missed_ticks),
-                             int(errs.get(d.bus, 0))) for d in h.devices]
+        """Per device: age, missed samples, error frames of its bus. Ages and misses
+        from the device objects (cheap, every status); error frames from the
+        ``BusHealth`` snapshot (~0.1 ms), refreshed every ``health_every`` calls."""
+        self._status_calls += 1
+        if self._errs is None or self._status_calls % self.health_every == 0:
+            h = self.bus.health()
+            self._errs = {b.name: b.error_frames for b in h.buses}
+        errs = self._errs
+        return [StatusDevice(d.label, d.age_ticks, d.missed_ticks, errs.get(d.spec.bus, 0))
+                for d in self.devices]
 
     def health(self):
         return self.bus.health()

@@ -334,6 +334,12 @@ class StateMachine:
                 self._go(State.STAND, why)
         self.controller_reset = False
 
+    def force_exit(self, reason: str) -> None:
+        """End a SHUTDOWN / DAMPING that takes too long in wall-clock time (e.g. the
+        robot stopped answering: every tick then waits for the full receive deadline)."""
+        if self.state in (State.SHUTDOWN, State.DAMPING):
+            self._go(State.EXIT, reason)
+
     def update_shutdown(self, all_damping: bool) -> None:
         """Before this tick's write. SHUTDOWN: count stop cycles (this tick's safe
         command is one); DAMPING: wait for the drivers to confirm, bounded."""

@@ -112,7 +112,7 @@ def test_console_screen_shows_state_fault_cp_czmp_and_timing():
     text = "\n".join(render_lines(m, now=10.5, width=200))
     assert "state: FAULT" in text and "fall: IMU tilt 0.9 rad" in text
     assert "CP     (+0.010, +0.050)" in text and "cZMP   (+0.020, -0.030)" in text
-    assert "p50    310 us" in text and "overruns 5 (0.50 %)" in text
+    assert "p50   310 us" in text and "overruns 5 (0.50 %)" in text
     assert "imu age 3 missed 7" in text and "fallen=YES" in text
     assert "walk refused in FAULT" in text and "steps completed 3" in text
 

@@ -56,28 +56,32 @@ class MemoryRobot:
     def all_fresh(self): return True
     def missing(self): return ()
     def stale(self, k): return []
-    def latched(self): return {}
+    def latched(self, fresh_only=False): return {}
     def all_damping(self): return True
     def status_devices(self): return [DeviceHealth("imu")]
     def close(self): pass
 
 
-def make(robot, clock="realtime", **loop):
+def make(robot, clock="realtime", sm=None, **loop):
     L = load_process_config(CONFIG)
     cfg = dataclasses.replace(
         L.process, loop=dataclasses.replace(L.process.loop, clock=clock, **loop),
-        realtime=dataclasses.replace(L.process.realtime, enabled=False))
+        realtime=dataclasses.replace(L.process.realtime, enabled=False),
+        state_machine=dataclasses.replace(L.process.state_machine, **(sm or {})))
     return ControllerProcess(cfg, L.params, robot, lcm.LCM("memq://"), out=lambda s: None)
 
 
 def test_histogram_percentiles_and_max():
-    h = Histogram(max_us=1000)
+    h = Histogram(fine_us=100, max_us=1000)
     for v in list(range(1, 101)) + [5000.0]:
         h.add(float(v))
     assert h.n == 101
-    assert h.percentile(50) == 51
-    assert h.percentile(99) == 100
-    assert h.max == 5000.0 and h.percentile(100) == 1000   # clipped bin, exact max kept
+    assert h.percentiles((50, 99)) == [51.0, 100.0]
+    assert h.max == 5000.0 and h.percentile(100) == 1000.0   # clipped bin, exact max kept
+    c = Histogram()                                           # 1 us to 5 ms, then 100 us
+    for v in (10.0, 2350.7, 7350.0, 7399.0):
+        c.add(v)
+    assert c.percentiles((25, 50, 75, 100)) == [10.0, 2350.0, 7300.0, 7300.0]
     assert Histogram().percentile(50) == 0.0
 
 
@@ -221,3 +225,26 @@ def test_controller_cli_reports_config_errors_with_status_2(tmp_path):
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     assert "hil controller: error:" in r.stderr and "loop.rate_hz" in r.stderr
+
+
+class DeadRobot(MemoryRobot):
+    """Stops answering: every read takes the full receive deadline, nothing damps."""
+
+    def read(self, t):
+        time.sleep(0.02)
+        return self.s
+
+    def all_damping(self):
+        return False
+
+
+def test_shutdown_is_bounded_in_wall_time_when_the_robot_is_gone():
+    proc = make(DeadRobot(), clock="lockstep", sm={"shutdown_timeout_s": 0.1})
+    proc.request_shutdown("signal SIGTERM")
+    t0 = time.monotonic()
+    assert proc.run(max_ticks=10_000) == 0
+    proc.close()
+    took = time.monotonic() - t0
+    assert proc.sm.state is State.EXIT
+    assert "wall time" in proc.sm.transitions[-1].reason
+    assert took < proc._shutdown_wall_limit + 1.0

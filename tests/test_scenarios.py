@@ -69,3 +69,12 @@ def test_cli_json_last_line():
               "max_cp_error_m", "wall_time_s"):
         assert k in d
     assert d["scenario"] == "walk" and d["survived"] is True
+
+
+def test_paper_lateral_push_survives_with_adjustors_and_falls_without():
+    ok = run_push("left", 30.0, opts=ScenarioOptions())
+    assert ok.survived, ok.reason
+    assert ok.extra["max_delta_xi_eos_m"][1] > 0.05        # the landing moved out (left)
+    assert ok.extra["czmp_saturated_s"] > 0.0
+    no = run_push("left", 30.0, opts=ScenarioOptions(ablation="no-adjustors"))
+    assert not no.survived

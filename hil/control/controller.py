@@ -83,6 +83,7 @@ class WalkingController:
         self._kp0, self._kd0 = kp, kd
         self._q_des_prev: np.ndarray | None = None
         self.debug = False
+        self._poly_cache: dict = {}
 
     # ----------------------------------------------------------------------------------
     def reset(self, s: SensorData) -> None:
@@ -125,7 +126,7 @@ class WalkingController:
     def step(self, s: SensorData, intent: OperatorIntent) -> JointCommands:
         if not self.initialized:
             self.reset(s)
-        if not (np.all(np.isfinite(s.q)) and np.all(np.isfinite(s.qd))):
+        if not (math.isfinite(float(s.q.sum())) and math.isfinite(float(s.qd.sum()))):
             raise ControllerError("non-finite joint measurement")
         p = self.p
         t = s.t
@@ -183,11 +184,20 @@ class WalkingController:
         if in_ssp:
             st = seg.stance
             support = SUPPORT_LEFT if st == LEFT else SUPPORT_RIGHT
-            feet_poly = [(est.feet[st][:2], _yaw(est.feet_rot[st]))]
+            feet_poly = [(est.feet[st][:2], round(_yaw(est.feet_rot[st]), 3))]
         else:
             support = SUPPORT_DOUBLE
-            feet_poly = [(est.feet[0][:2], _yaw(est.feet_rot[0])), (est.feet[1][:2], _yaw(est.feet_rot[1]))]
-        poly = SupportPolygon.from_feet(feet_poly, p.sole, p.polygon_margin)
+            feet_poly = [(est.feet[0][:2], round(_yaw(est.feet_rot[0]), 3)),
+                         (est.feet[1][:2], round(_yaw(est.feet_rot[1]), 3))]
+        key = tuple(feet_poly)
+        poly = self._poly_cache.get(key)
+        if poly is None:
+            # the polygon changes only when the feet do (exact key: same result as
+            # building it every tick)
+            poly = SupportPolygon.from_feet(feet_poly, p.sole, p.polygon_margin)
+            if len(self._poly_cache) > 64:
+                self._poly_cache.clear()
+            self._poly_cache[key] = poly
         czmp, dP = poly.project(czmp_raw)
 
         # -- adjustors (eq. 13-19) -------------------------------------------------------

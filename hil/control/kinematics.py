@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg import lapack
 
 from .types import N_JOINTS
 
@@ -42,6 +43,9 @@ class LegKinematics:
         self._q = pin.neutral(self.model)
         self.q_ik = pin.neutral(self.model)
         self._cols = np.r_[0:3, 6:18]
+        self._e = np.empty(15)
+        self._J = np.empty((15, 15))
+        self._eye = np.eye(3)
 
     def measure(self, q: np.ndarray) -> KinematicState:
         m, d = self.model, self.data
@@ -66,13 +70,14 @@ class LegKinematics:
         unless `foot_rot` is given); returns the 12 joint angles."""
         m, d = self.model, self.ik_data
         q = self.q_ik
-        e = np.empty(15)
+        e = self._e
+        J = self._J
+        eye = self._eye
         for _ in range(iterations):
             pin.computeJointJacobians(m, d, q)
             pin.updateFramePlacements(m, d)
             c = pin.centerOfMass(m, d, q, False)
             Jc = pin.jacobianCenterOfMass(m, d, q, False)
-            J = np.empty((15, 15))
             J[0:3] = Jc[:, self._cols]
             e[0:3] = com - c
             for k in (0, 1):
@@ -80,9 +85,12 @@ class LegKinematics:
                 Jf = pin.getFrameJacobian(m, d, self.fid[k], pin.LOCAL_WORLD_ALIGNED)
                 J[3 + 6 * k:9 + 6 * k] = Jf[:, self._cols]
                 e[3 + 6 * k:6 + 6 * k] = feet[k] - oMf.translation
-                Rd = np.eye(3) if foot_rot is None else foot_rot[k]
+                Rd = eye if foot_rot is None else foot_rot[k]
                 e[6 + 6 * k:9 + 6 * k] = pin.log3(Rd @ oMf.rotation.T)
-            dq = np.linalg.solve(J, e)
+            # LAPACK gesv directly: numpy.linalg.solve's wrapper costs ~4x the solve here
+            _, _, dq, info = lapack.dgesv(J, e)
+            if info != 0:
+                raise np.linalg.LinAlgError(f"IK Jacobian singular (dgesv info {info})")
             q[:3] += dq[:3]
             q[7:] = np.clip(q[7:] + dq[3:], self.q_lo, self.q_hi)
         return q[7:].copy()

@@ -1,0 +1,79 @@
+"""Push-recovery figures (not a test): survival over evenly spaced phases of single
+support, and the largest survived impulse per direction (and inward), in direct mode.
+
+    python bench/bench_push.py phases [--impulse-lateral 30 --impulse-forward 20]
+    python bench/bench_push.py max [--step 5]
+    python bench/bench_push.py terrain [--height 0.02 --seeds 5]
+Prints one line per run and a summary; results relate to the LIP capturability bounds of
+DESIGN §5 for this robot (omega = 3.30 1/s, m = 80 kg).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+from concurrent.futures import ProcessPoolExecutor
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from hil.scenarios import ScenarioOptions, run_push, run_terrain  # noqa: E402
+
+PHASES = [0.05 + 0.1 * i for i in range(10)]
+
+
+def _push(args):
+    direction, impulse, phase, inward = args
+    r = run_push(direction, impulse, phase=phase, inward=inward, opts=ScenarioOptions())
+    return args, r.survived, r.reason
+
+
+def _terrain(args):
+    h, seed = args
+    r = run_terrain(h, 20, 0.15, opts=ScenarioOptions(seed=seed))
+    return args, r.survived, r.reason, r.steps_completed
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("what", choices=["phases", "max", "terrain"])
+    ap.add_argument("--impulse-lateral", type=float, default=30.0)
+    ap.add_argument("--impulse-forward", type=float, default=20.0)
+    ap.add_argument("--step", type=float, default=5.0)
+    ap.add_argument("--height", type=float, default=0.02)
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--jobs", type=int, default=2)
+    a = ap.parse_args(argv)
+    with ProcessPoolExecutor(a.jobs) as ex:
+        if a.what == "phases":
+            jobs = [(d, a.impulse_lateral if d in ("left", "right") else a.impulse_forward, round(f, 2), False)
+                    for d in ("left", "right", "forward") for f in PHASES]
+            res = list(ex.map(_push, jobs))
+            for d in ("left", "right", "forward"):
+                rows = [r for r in res if r[0][0] == d]
+                ok = sum(1 for r in rows if r[1])
+                fails = [r[0][2] for r in rows if not r[1]]
+                print(f"{d:8s} {rows[0][0][1]:.0f} Ns: survived {ok}/10 phases; failed at F = {fails}")
+        elif a.what == "max":
+            w, m = math.sqrt(9.81 / 0.90), 80.0
+            for d, inward in (("left", False), ("right", False), ("forward", False), ("backward", False),
+                              ("left", True), ("right", True)):
+                best, J = 0.0, a.step
+                while J <= 120:
+                    (_, ok, why), = list(ex.map(_push, [(d, J, 0.5, inward)]))
+                    if not ok:
+                        break
+                    best, J = J, J + a.step
+                tag = f"{d}{' inward' if inward else ''}"
+                print(f"{tag:16s} largest survived impulse {best:.0f} Ns at mid single support "
+                      f"(CP jump {best / (m * w):.3f} m); first failure at {J:.0f} Ns")
+        else:
+            res = list(ex.map(_terrain, [(a.height, s) for s in range(a.seeds)]))
+            for (h, s), ok, why, steps in res:
+                print(f"terrain {h:.3f} m seed {s}: {'survived' if ok else 'FELL: ' + why} ({steps} steps)")
+            print(f"survived {sum(1 for r in res if r[1])}/{len(res)} seeds")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

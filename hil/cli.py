@@ -88,6 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+PASSTHROUGH = ("bus-load", "sim", "controller", "cmd", "console", "spy", "log", "plot", "netns")
+
+
 def _passthrough(cmd: str, args: list[str]) -> int:
     if cmd == "bus-load":
         from drivers.bus_load import main
@@ -114,6 +117,9 @@ def _passthrough(cmd: str, args: list[str]) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in PASSTHROUGH:
+        # these tools own their options (argparse.REMAINDER cannot pass a leading --opt)
+        return _passthrough(argv[0], argv[1:])
     ap = build_parser()
     a = ap.parse_args(argv)
     if hasattr(a, "args"):

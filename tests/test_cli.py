@@ -1,0 +1,25 @@
+"""The `hil` command dispatches to every tool, options included."""
+import json
+import subprocess
+import sys
+
+
+def run(*args, timeout=120):
+    return subprocess.run([sys.executable, "-m", "hil.cli", *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_bus_load_json_through_hil():
+    p = run("bus-load", "--json")
+    assert p.returncode == 0, p.stderr
+    d = json.loads(p.stdout.strip().splitlines()[-1])
+    assert d["rate_hz"] == 500.0 and d["max_load_pct"] <= 50.0
+
+
+def test_unknown_subcommand_is_an_error():
+    p = run("fly")
+    assert p.returncode == 2 and "invalid choice" in p.stderr
+
+
+def test_identify_rejects_bad_amplitude():
+    p = run("identify", "com-model", "--amplitude", "2")
+    assert p.returncode == 2 and "--amplitude" in p.stderr

@@ -212,16 +212,20 @@ def _spawn(name: str, argv: list[str], env: dict, echo: bool, cpu: int | None = 
 
 # ---------------------------------------------------------------- the run
 def _sequence(a: argparse.Namespace) -> list[dict]:
-    """The command script: stand, walk in place, push, stop, stand, shutdown."""
+    """The command script: stand, walk in place, push (during a swing of the pushed
+    side, or ``--push-when stand``: standing after the walk), stop, stand, shutdown."""
     side = "left" if a.push_direction in ("left", "forward") else "right"
+    push = {"command": "push", "impulse_ns": a.push_impulse, "direction": a.push_direction,
+            "duration_s": a.push_duration}
     seq: list[dict] = [{"command": "stand"},
                        {"command": "walk", "when_state": "stand", "for_s": a.stand_s,
                         "steps": 0, "step_length": a.step_length}]
-    if a.push_impulse > 0:
-        seq.append({"command": "push", "after_steps": a.push_after_steps, "swing": side,
-                    "swing_delay_s": a.push_swing_delay, "impulse_ns": a.push_impulse,
-                    "direction": a.push_direction, "duration_s": a.push_duration})
+    if a.push_impulse > 0 and a.push_when == "walk":
+        seq.append({**push, "after_steps": a.push_after_steps, "swing": side,
+                    "swing_delay_s": a.push_swing_delay})
     seq.append({"command": "stop", "after_steps": a.steps})
+    if a.push_impulse > 0 and a.push_when == "stand":
+        seq.append({**push, "when_state": "stand", "for_s": a.stand_s})
     seq.append({"command": "shutdown", "when_state": "stand", "for_s": a.stand_s})
     return seq
 
@@ -240,6 +244,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--push-direction", choices=("left", "right", "forward", "backward"),
                     default="left")
     ap.add_argument("--push-duration", type=float, default=0.1)
+    ap.add_argument("--push-when", choices=("walk", "stand"), default="walk",
+                    help="push during the walk (default) or standing after it")
     ap.add_argument("--push-after-steps", type=int, default=4)
     ap.add_argument("--push-swing-delay", type=float, default=0.3,
                     help="s into the single support of the pushed side")
@@ -264,7 +270,7 @@ def _check(a: argparse.Namespace) -> None:
         raise SystemExit(f"--steps must be in 1..200, got {a.steps}")
     if a.push_impulse and not (0 < a.push_impulse <= 200):
         raise SystemExit(f"--push-impulse must be in (0, 200] Ns, got {a.push_impulse}")
-    if a.push_impulse and not a.push_after_steps < a.steps:
+    if a.push_impulse and a.push_when == "walk" and not a.push_after_steps < a.steps:
         raise SystemExit(f"--push-after-steps ({a.push_after_steps}) must be < --steps ({a.steps})")
     if not 1.0 <= a.timeout <= 3600:
         raise SystemExit(f"--timeout must be in 1..3600 s, got {a.timeout}")
@@ -403,7 +409,8 @@ def run(a: argparse.Namespace) -> dict:
     if a.plot:
         from hil.plot import plot_fig8, series_from_log
         s = series_from_log(log_path)
-        title = (f"HIL {a.clock}: walk in place, {a.push_impulse:g} Ns {a.push_direction} push; "
+        title = (f"HIL {a.clock}: walk in place, {a.push_impulse:g} Ns {a.push_direction} push "
+                 f"({'walking' if a.push_when == 'walk' else 'standing'}); "
                  f"survived={info['survived']}")
         info["plot"] = str(plot_fig8(s, a.plot, title=title))
     info["wall_s"] = round(time.monotonic() - t_start, 2)

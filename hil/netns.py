@@ -4,9 +4,10 @@
 namespace), then ``ip link set lo up multicast on`` and ``ip route add 224.0.0.0/4
 dev lo``. Run by root, ``unshare -n`` alone (no user namespace): the command keeps
 the real capabilities, so the controller's SCHED_FIFO and mlockall still work
-inside (in a user namespace they are refused). Inside, the only interface is the loopback, multicast works on it, and no
-udp_multicast CAN frame or udpm LCM datagram can leave the machine (nor collide
-with another run's ports: each namespace has its own). The command replaces this
+inside (in a user namespace they are refused). Inside, the only interface is the
+loopback, multicast works on it, and no udp_multicast CAN frame or udpm LCM
+datagram can leave the machine (nor collide with another run's ports: each
+namespace has its own). The command replaces this
 process (exec), so signals reach it directly and its exit status is ours.
 
 Exit status 126 with a one-line reason when the namespace cannot be made (unshare
@@ -87,3 +88,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     sys.stderr.flush()
     os.execvp("unshare", wrap(args))
     return 0  # pragma: no cover - exec does not return
+
+
+if __name__ == "__main__":   # python -m hil.netns -- CMD ...
+    sys.exit(main())

@@ -64,10 +64,13 @@ def test_netns_runs_the_command_in_a_private_namespace():
 
 @pytest.mark.skipif(_REASON is not None, reason=f"private network namespace: {_REASON}")
 @pytest.mark.timeout(240)
-def test_cross_process_hil_lockstep_stand_walk_push_stop(tmp_path):
+def test_cross_process_hil_lockstep_stand_walk_stop_push(tmp_path):
+    """Stand, 3 steps in place, stop, a 10 Ns push while standing (through the
+    controller to the fake robot), shutdown. The push is made standing so the test
+    checks the HIL machinery, not the walking controller's push tolerance."""
     plot = tmp_path / "fig8.png"
     r = _run([sys.executable, "-m", "hil.hil_run", "--clock", "lockstep", "--steps", "3",
-              "--push-impulse", "10", "--push-after-steps", "1", "--stand-s", "0.4",
+              "--push-impulse", "10", "--push-when", "stand", "--stand-s", "0.4",
               "--quiet", "--json", "--workdir", str(tmp_path / "run"), "--plot", str(plot),
               "--timeout", "150"], 200)
     assert r.returncode == 0, f"rc={r.returncode}\n{r.stdout[-4000:]}\n{r.stderr[-4000:]}"
@@ -90,3 +93,4 @@ def test_cross_process_hil_lockstep_stand_walk_push_stop(tmp_path):
     assert [t.split("] ")[1].split(":")[0] for t in tr] == [
         "INIT -> READY", "READY -> STAND", "STAND -> WALK", "WALK -> STOPPING",
         "STOPPING -> STAND", "STAND -> SHUTDOWN", "SHUTDOWN -> DAMPING", "DAMPING -> EXIT"]
+    assert res["max_cp_error_m"] < 0.2

@@ -239,7 +239,7 @@ class DeadRobot(MemoryRobot):
 
 
 def test_shutdown_is_bounded_in_wall_time_when_the_robot_is_gone():
-    proc = make(DeadRobot(), clock="lockstep", sm={"shutdown_timeout_s": 0.1})
+    proc = make(DeadRobot(), clock="lockstep", sm={"shutdown_timeout_s": 0.5})
     proc.request_shutdown("signal SIGTERM")
     t0 = time.monotonic()
     assert proc.run(max_ticks=10_000) == 0

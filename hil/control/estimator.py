@@ -217,7 +217,7 @@ class StateEstimator:
             pelvis = np.array(self.ref_pos) - R_kin @ kin.foot_pos[o]
             com_k = pelvis + R_kin @ kin.com
         feet_rot = [R_imu @ kin.foot_rot[0], R_imu @ kin.foot_rot[1]]
-        feet_rot[self.ref] = R_kin @ kin.foot_rot[self.ref]
+        # (all soles through the IMU: a reference sole resting on an edge is not flat)
         # measured ZMP from both soles
         zx = zy = ztot = 0.0
         zz = 0.0

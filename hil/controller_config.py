@@ -18,6 +18,7 @@ LIMITS = {
     "com_c_per_m": (0.05, 100.0),
     "polygon_margin": (0.0, 0.05),
     "swing_height": (0.01, 0.2),
+    "swing_lift_time": (0.0, 0.3),
     "landing_depth": (0.0, 0.05),
     "max_late_touchdown": (0.0, 0.5),
     "ankle_height": (0.0, 0.3),

@@ -60,7 +60,8 @@ class WalkingController:
         self.zmpc = ZmpController(self.w, params.kf, self.mass)
         self.cim = ComInputModel(params.com_k_per_m, params.com_c_per_m, self.dt)
         self.adjustor = StepAdjustor(self.w, params.adjust, params.use_step_time, params.use_step_position)
-        self.swing = SwingTrajectory(params.swing_height, params.landing_depth, freeze_s=params.adjust.freeze_s)
+        self.swing = SwingTrajectory(params.swing_height, params.landing_depth, freeze_s=params.adjust.freeze_s,
+                                     lift_s=params.swing_lift_time)
         self.n_delay = max(1, int(round(params.dT_cpt / self.dt)))
         self.telemetry = Telemetry()
         self.estimator: StateEstimator | None = None

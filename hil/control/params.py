@@ -33,6 +33,7 @@ class ControllerParams:
     com_c_per_m: float = 1.4
     polygon_margin: float = 0.01        # m
     swing_height: float = 0.05          # m
+    swing_lift_time: float = 0.0        # s, vertical lift before the foot travels
     landing_depth: float = 0.01         # m
     max_late_touchdown: float = 0.15    # s
     ankle_height: float = 0.08          # m, ankle axis above the sole surface

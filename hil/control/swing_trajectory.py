@@ -32,9 +32,10 @@ def _eval(c: tuple[float, ...], t: float) -> tuple[float, float, float]:
 class SwingTrajectory:
     def __init__(self, height: float, landing_depth: float = 0.01, descent_fraction: float = 0.45,
                  freeze_s: float = 0.02, late_descent_speed: float = 0.1, min_plan_time: float = 0.03,
-                 far_m: float = 0.06, min_descent_s: float = 0.15):
+                 far_m: float = 0.06, min_descent_s: float = 0.15, lift_s: float = 0.0):
         self.height, self.depth, self.frac = height, landing_depth, descent_fraction
         self.far, self.min_descent = far_m, min_descent_s
+        self.lift = lift_s
         self.freeze, self.late_speed, self.min_T = freeze_s, late_descent_speed, min_plan_time
         self.state = [[0.0, 0.0, 0.0] for _ in range(3)]  # per axis (p, v, a)
         self.t = 0.0
@@ -64,9 +65,16 @@ class SwingTrajectory:
             st[2] = [z, -self.late_speed, 0.0]
             return (st[0][0], st[1][0], z)
         T = max(rem, self.min_T)
+        T_xy = T
         if rem > self.freeze or self._coef is None:
-            coef = [_quintic(st[0][0], st[0][1], st[0][2], target[0], T),
-                    _quintic(st[1][0], st[1][1], st[1][2], target[1], T)]
+            if t - self.t < self.lift:
+                # the foot first rises clear of the ground (and of an obstacle's edge in
+                # front of its toe) before it travels
+                coef = [(st[0][0], 0.0, 0.0, 0.0, 0.0, 0.0), (st[1][0], 0.0, 0.0, 0.0, 0.0, 0.0)]
+                T_xy = self.min_T
+            else:
+                coef = [_quintic(st[0][0], st[0][1], st[0][2], target[0], T),
+                        _quintic(st[1][0], st[1][1], st[1][2], target[1], T)]
             descent = self.frac * self.duration
             z_top = max(self.lift_z, ground_z) + self.height
             far = retargeted > self.far and abs(target[0] - st[0][0]) + abs(target[1] - st[1][0]) > self.far
@@ -78,7 +86,7 @@ class SwingTrajectory:
             else:
                 coef.append(_quintic(st[2][0], st[2][1], st[2][2], ground_z - self.depth, T))
                 self._z_until = T
-            self._coef, self._t0, self._T_xy = coef, t, T
+            self._coef, self._t0, self._T_xy = coef, t, T_xy
         tau = t + dt - self._t0
         out = []
         for i in range(3):

@@ -82,13 +82,14 @@ def build_parser() -> argparse.ArgumentParser:
                            ("controller", "the fixed-rate controller process"), ("cmd", "one-shot operator command"),
                            ("console", "interactive operator console"), ("spy", "lcm-spy with the project types"),
                            ("log", "record an LCM log"), ("plot", "Fig. 8 plot from an LCM log"),
-                           ("netns", "run a command in a private network namespace")):
+                           ("netns", "run a command in a private network namespace"),
+                           ("run", "end-to-end HIL run: hil sim + hil controller over CAN and LCM")):
         pp = sub.add_parser(name, help=helptext, add_help=False)
         pp.add_argument("args", nargs=argparse.REMAINDER)
     return ap
 
 
-PASSTHROUGH = ("bus-load", "sim", "controller", "cmd", "console", "spy", "log", "plot", "netns")
+PASSTHROUGH = ("bus-load", "sim", "controller", "cmd", "console", "spy", "log", "plot", "netns", "run")
 
 
 def _passthrough(cmd: str, args: list[str]) -> int:
@@ -110,6 +111,8 @@ def _passthrough(cmd: str, args: list[str]) -> int:
         from hil.plot import main
     elif cmd == "netns":
         from hil.netns import main
+    elif cmd == "run":
+        from hil.hil_run import main
     else:  # pragma: no cover
         raise SystemExit(f"unknown command {cmd}")
     return int(main(args) or 0)

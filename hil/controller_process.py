@@ -81,31 +81,6 @@ from lcmtypes.messages import (ControllerStatus, LoopStats, LoopTiming,  # noqa:
 CLOCKS = ("realtime", "lockstep")
 
 
-def _memoize_kalman_gain() -> None:
-    """The core re-initialises on every READY -> STAND, and its estimator computes the
-    steady-state Kalman gain by iterating a filter (~30 ms here: 15 periods). The gain
-    is a pure function of (omega, dt, noise figures): memoise it in this process so
-    only the first initialisation (done during INIT, see ``_warm_up``) pays."""
-    import functools
-
-    import hil.control.estimator as est
-    f = getattr(est, "steady_state_gain", None)
-    if f is None or getattr(f, "_hil_memo", False):
-        return
-    cache: dict = {}
-
-    @functools.wraps(f)
-    def memo(*args, **kw):
-        key = (args, tuple(sorted(kw.items())))
-        if key not in cache:
-            cache[key] = f(*args, **kw)
-        return cache[key].copy()
-
-    memo._hil_memo = True
-    est.steady_state_gain = memo
-
-
-_memoize_kalman_gain()
 
 
 # =====================================================================  config
@@ -515,7 +490,7 @@ class ControllerProcess:
         self.ran_control = False
         if sm.output is Output.CONTROL:                            # 4-5, 6b
             if sm.controller_reset:
-                self.ctrl.initialized = False      # re-initialise from this sample
+                self.ctrl.reinitialize()           # re-initialise from this sample
                 self.safety.reset()
             intent = sm.take_intent()
             c0 = time.perf_counter_ns()
@@ -571,7 +546,7 @@ class ControllerProcess:
                 self.ctrl.step(s, self.sm.take_intent())
         except Exception:  # noqa: BLE001 - only warming caches
             pass
-        self.ctrl.initialized = False
+        self.ctrl.reinitialize()
         self.warmup_ms = (time.perf_counter() - w0) * 1e3
         self._untimed = True       # this INIT tick is not part of the loop statistics
 

@@ -3,7 +3,8 @@ talking only CAN (udp_multicast, hop_limit 0) and LCM (udpm, ttl=0), inside a
 private network namespace (``hil netns``; re-executed there automatically).
 
     python -m hil.hil_run [--clock lockstep|realtime] [--steps N] [--push-impulse NS]
-                          [--push-direction left] [--plot FILE.png] [--json]
+                          [--push-direction left] [--push-when walk|stand]
+                          [--commands script|lcm] [--plot FILE.png] [--json]
 
 Sequence: stand -> walk in place -> a lateral push (30 Ns by default) during a
 swing of the pushed side, forwarded by the controller to the fake robot as a
@@ -224,9 +225,11 @@ def _sequence(a: argparse.Namespace) -> list[dict]:
         seq.append({**push, "after_steps": a.push_after_steps, "swing": side,
                     "swing_delay_s": a.push_swing_delay})
     seq.append({"command": "stop", "after_steps": a.steps})
+    end = {"command": "shutdown", "when_state": "stand", "for_s": a.stand_s}
     if a.push_impulse > 0 and a.push_when == "stand":
         seq.append({**push, "when_state": "stand", "for_s": a.stand_s})
-    seq.append({"command": "shutdown", "when_state": "stand", "for_s": a.stand_s})
+        end["after_s"] = max(1.5, a.stand_s)          # watch the recovery from the push
+    seq.append(end)
     return seq
 
 

@@ -48,6 +48,10 @@ class _FileScanner:
     def contains(self, needle: bytes) -> bool:
         try:
             with open(self.path, "rb") as f:
+                size = f.seek(0, os.SEEK_END)
+                if size < self._pos:
+                    # the file was truncated (lcm-logger --force on an old log): rescan
+                    self._pos, self._tail = 0, b""
                 f.seek(self._pos)
                 chunk = f.read()
         except FileNotFoundError:

@@ -120,6 +120,11 @@ class WalkingController:
         self.steps_completed = 0
         self._q_des_prev = None
 
+    def reinitialize(self) -> None:
+        """Forget the state: the next `step` re-initialises from its sample (the robot
+        standing on flat ground, as at start-up)."""
+        self.initialized = False
+
     def request_stop(self) -> None:
         self._stop_requested = True
 

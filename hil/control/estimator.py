@@ -19,6 +19,7 @@
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -71,7 +72,15 @@ def steady_state_gain(w: float, dt: float, acc_noise: float, meas_noise: float,
                       disturbance_noise: float = 0.0) -> np.ndarray:
     """Steady-state Kalman gain of the LIP filter, by iterating filterpy's filter.
     With `disturbance_noise` > 0 (m/s^3 per sqrt(Hz)) the filter has the disturbance
-    state and the gain has three rows."""
+    state and the gain has three rows. Cached: a pure function of its arguments
+    (~30 ms to compute; the controller re-initialises on every READY -> STAND)."""
+    return np.array(_steady_state_gain(float(w), float(dt), float(acc_noise), float(meas_noise),
+                                       float(disturbance_noise)))
+
+
+@functools.lru_cache(maxsize=32)
+def _steady_state_gain(w: float, dt: float, acc_noise: float, meas_noise: float,
+                       disturbance_noise: float) -> tuple[float, ...]:
     n = 3 if disturbance_noise > 0 else 2
     kf = KalmanFilter(dim_x=n, dim_z=1, dim_u=1)
     if n == 2:
@@ -94,7 +103,7 @@ def steady_state_gain(w: float, dt: float, acc_noise: float, meas_noise: float,
         if K_prev is not None and np.max(np.abs(kf.K - K_prev)) < 1e-12:
             break
         K_prev = kf.K.copy()
-    return kf.K[:, 0].copy()
+    return tuple(float(k) for k in kf.K[:, 0])
 
 
 def sole_cop(wr: Wrench, d: float) -> tuple[float, float, float]:

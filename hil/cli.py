@@ -23,6 +23,12 @@ def _finite(name: str):
     return conv
 
 
+def _transport(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--transport", choices=["direct", "can"], default="direct",
+                   help="direct: MuJoCo in-process; can: hil sim + hil controller as separate processes "
+                        "over CAN and LCM in a private network namespace (lock-step)")
+
+
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--payload-kg", type=_finite("--payload-kg"), default=0.0,
@@ -55,6 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--step-length", type=_finite("--step-length"), default=0.0)
     w.add_argument("--step-width", type=_finite("--step-width"), default=None)
     w.add_argument("--step-time", type=_finite("--step-time"), default=None)
+    _transport(w)
     _common(w)
     pu = sc.add_parser("push")
     pu.add_argument("--direction", choices=["left", "right", "forward", "backward"], required=True)
@@ -64,6 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     pu.add_argument("--inward", action="store_true")
     pu.add_argument("--steps", type=int, default=12)
     _ablation(pu)
+    _transport(pu)
     _common(pu)
     te = sc.add_parser("terrain")
     te.add_argument("--block-height", type=_finite("--block-height"), required=True)
@@ -144,7 +152,72 @@ def main(argv: list[str] | None = None) -> int:
     return 2
 
 
+def _scenario_over_can(a) -> int:
+    """Run a walk or push scenario end to end over CAN (hil.hil_run, lock-step) and
+    report it in the scenario JSON format."""
+    import subprocess
+    from .controller_config import load_controller_params
+    p = load_controller_params(a.config)
+    unsupported = [o for o, v in (("--payload-kg", a.payload_kg), ("--noise-scale", a.noise_scale),
+                                   ("--config", a.config), ("--step-width", getattr(a, "step_width", None)),
+                                   ("--step-time", getattr(a, "step_time", None)), ("--inward", getattr(a, "inward", False)),
+                                   ) if v]
+    if getattr(a, "ablation", "none") != "none":
+        unsupported.append("--ablation")
+    if unsupported:
+        print(f"hil: error: {', '.join(unsupported)} not available with --transport can "
+              "(the fake robot's configuration is config/sim_can.toml)", file=sys.stderr)
+        return 2
+    argv = [sys.executable, "-m", "hil.hil_run", "--clock", "lockstep", "--json", "--quiet",
+            "--plot", a.plot or ""]
+    if a.scenario == "walk":
+        if not 1 <= a.steps <= 200:
+            print(f"hil: error: --steps must be in [1, 200] over CAN, got {a.steps}", file=sys.stderr)
+            return 2
+        argv += ["--steps", str(a.steps), "--step-length", str(a.step_length), "--push-impulse", "0"]
+    else:
+        from .scenarios import _check_push
+        try:
+            _check_push(a.impulse, a.direction, a.push_duration)
+        except ValueError as e:
+            print(f"hil: error: {e}", file=sys.stderr)
+            return 2
+        if not 0.0 <= a.phase <= 1.0:
+            print(f"hil: error: --phase must be in [0, 1], got {a.phase}", file=sys.stderr)
+            return 2
+        ssp = p.gait.step_time - p.gait.dsp_time
+        argv += ["--steps", str(a.steps), "--push-impulse", str(a.impulse), "--push-direction", a.direction,
+                 "--push-duration", str(a.push_duration), "--push-after-steps", "4",
+                 "--push-swing-delay", f"{a.phase * ssp:.4f}"]
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=900)
+    lines = proc.stdout.strip().splitlines()
+    try:
+        r = json.loads(lines[-1])
+    except (IndexError, json.JSONDecodeError):
+        print(proc.stdout + proc.stderr, file=sys.stderr)
+        print("hil: error: the CAN run did not produce a result", file=sys.stderr)
+        return 1
+    if not r.get("ok", False):
+        print(f"hil: error: CAN run failed: {r.get('error')}", file=sys.stderr)
+        return 1
+    d = {"scenario": a.scenario, "transport": "can", "survived": bool(r["survived"]),
+         "fall_time_s": r.get("fallen_at_s"), "sim_time_s": r.get("sim_time_s"),
+         "steps_completed": r.get("steps"), "distance_m": r.get("distance_m"),
+         "max_cp_error_m": r.get("max_cp_error_m"), "wall_time_s": r.get("wall_s"),
+         "max_delta_xi_eos_m": r.get("max_delta_xi_eos_m"), "fault_reason": r.get("fault_reason"),
+         "loop": r.get("loop")}
+    if a.scenario == "push":
+        d.update({"impulse_ns": a.impulse, "direction": a.direction, "phase": a.phase})
+    print(f"{a.scenario} over CAN: {'survived' if d['survived'] else 'FELL'}; steps {d['steps_completed']}, "
+          f"max CP error {d['max_cp_error_m']} m, wall {d['wall_time_s']} s")
+    if a.json:
+        print(json.dumps(d))
+    return 0
+
+
 def _scenario(a) -> int:
+    if getattr(a, "transport", "direct") == "can":
+        return _scenario_over_can(a)
     from . import scenarios as S
     opts = S.ScenarioOptions(seed=a.seed, payload_kg=a.payload_kg, noise_scale=a.noise_scale, plot=a.plot,
                              config=a.config, ablation=getattr(a, "ablation", "none"))

@@ -23,3 +23,22 @@ def test_unknown_subcommand_is_an_error():
 def test_identify_rejects_bad_amplitude():
     p = run("identify", "com-model", "--amplitude", "2")
     assert p.returncode == 2 and "--amplitude" in p.stderr
+
+
+def test_walk_scenario_over_can_end_to_end():
+    """`--transport can`: hil sim and hil controller as separate processes over CAN and LCM
+    inside a private network namespace (lock-step)."""
+    import pytest
+    from hil import netns
+    why = netns.unavailable_reason()
+    if why:
+        pytest.skip(why)
+    p = run("scenario", "walk", "--steps", "3", "--transport", "can", "--json", timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    d = json.loads(p.stdout.strip().splitlines()[-1])
+    assert d["transport"] == "can" and d["survived"] is True and d["steps_completed"] >= 3
+
+
+def test_can_transport_refuses_direct_only_options():
+    p = run("scenario", "walk", "--steps", "3", "--transport", "can", "--payload-kg", "5")
+    assert p.returncode == 2 and "--payload-kg" in p.stderr

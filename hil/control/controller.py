@@ -257,15 +257,18 @@ class WalkingController:
             zp = 0.5 * (est.feet[0][2] + est.feet[1][2])
         P3 = (czmp[0], czmp[1], zp)
         ankles, F = [], []
+        # plain nested lists: numpy's per-element indexing costs more than the arithmetic
+        Rl = (est.feet_rot[0].tolist(), est.feet_rot[1].tolist())
         for f in (0, 1):
-            R = est.feet_rot[f]
+            R = Rl[f]
             c = est.feet[f]
-            a = (c[0] - R[0, 0] * p.sole.offset_x + R[0, 2] * p.ankle_height,
-                 c[1] - R[1, 0] * p.sole.offset_x + R[1, 2] * p.ankle_height,
-                 c[2] - R[2, 0] * p.sole.offset_x + R[2, 2] * p.ankle_height)
+            ox, ah = p.sole.offset_x, p.ankle_height
+            a = (c[0] - R[0][0] * ox + R[0][2] * ah,
+                 c[1] - R[1][0] * ox + R[1][2] * ah,
+                 c[2] - R[2][0] * ox + R[2][2] * ah)
             ankles.append(a)
             wr = s.ft_left if f == 0 else s.ft_right
-            fv = R @ wr.force
+            fv = est.feet_rot[f] @ wr.force
             F.append((float(fv[0]), float(fv[1]), float(fv[2])))
         if support == SUPPORT_LEFT:
             alpha = 0.0
@@ -283,7 +286,7 @@ class WalkingController:
         lim = (p.servo.ankle_pitch_limit, p.servo.ankle_roll_limit)
         for f in (0, 1):
             ip, ir = _ANKLE[f]
-            roll_w, pitch_w = _tilt(est.feet_rot[f])
+            roll_w, pitch_w = _tilt(Rl[f])
             if in_ssp and f == seg.swing:
                 # swing foot held flat in the world (IMU x kinematics), not relative to
                 # the shank: the body tilts about the torque-controlled stance ankle
@@ -293,7 +296,7 @@ class WalkingController:
                 cmd.q_des[ir] = float(s.q[ir]) - roll_w
                 cmd.qd_des[ip] = cmd.qd_des[ir] = 0.0
                 continue
-            tf = to_foot_frame(tau_w[f], est.feet_rot[f])
+            tf = to_foot_frame(tau_w[f], Rl[f])
             tilt = max(abs(roll_w), abs(pitch_w))
             if tilt > p.landing_tilt:
                 # landing orientation control (IV-A): a sole that is not flat (an edge,
@@ -445,9 +448,9 @@ class WalkingController:
 
 
 def _yaw(R) -> float:
-    return math.atan2(R[1, 0], R[0, 0])
+    return math.atan2(R[1][0], R[0][0])
 
 
 def _tilt(R) -> tuple[float, float]:
     """(roll, pitch) of a sole rotation (x-y-z fixed-axis angles)."""
-    return math.atan2(R[2, 1], R[2, 2]), -math.asin(max(-1.0, min(1.0, R[2, 0])))
+    return math.atan2(R[2][1], R[2][2]), -math.asin(max(-1.0, min(1.0, R[2][0])))

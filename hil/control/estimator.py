@@ -108,11 +108,11 @@ def _steady_state_gain(w: float, dt: float, acc_noise: float, meas_noise: float,
 
 def sole_cop(wr: Wrench, d: float) -> tuple[float, float, float]:
     """(x, y, F_z) of one sole's CoP in its sole frame from its F/T wrench."""
-    f, t = wr.force, wr.torque
-    fz = float(f[2])
+    f, t = wr.force.tolist(), wr.torque.tolist()
+    fz = f[2]
     if fz <= 1.0:
         return 0.0, 0.0, 0.0
-    return (-float(t[1]) - float(f[0]) * d) / fz, (float(t[0]) - float(f[1]) * d) / fz, fz
+    return (-t[1] - f[0] * d) / fz, (t[0] - f[1] * d) / fz, fz
 
 
 @dataclass
@@ -184,7 +184,7 @@ class StateEstimator:
         R_imu = _quat_to_rot(s.imu.quat_wxyz)
         # kinematic pelvis orientation: the reference sole flat, yaw from the IMU
         R_ref_b = kin.foot_rot[self.ref]
-        yaw = math.atan2(R_imu[1, 0], R_imu[0, 0])
+        yaw = math.atan2(float(R_imu[1, 0]), float(R_imu[0, 0]))
         cy, sy = math.cos(yaw), math.sin(yaw)
         Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
         R_kin = Rz @ R_ref_b.T
@@ -234,9 +234,9 @@ class StateEstimator:
             cx, cy_, f = sole_cop(fts[k], p.ft_height)
             cx -= p.ft_behind_sole_center      # relative to the sole centre
             if f > 0.0:
-                R = feet_rot[k]
-                wx = feet[k][0] + R[0, 0] * cx + R[0, 1] * cy_
-                wy = feet[k][1] + R[1, 0] * cx + R[1, 1] * cy_
+                R = feet_rot[k].tolist()
+                wx = feet[k][0] + R[0][0] * cx + R[0][1] * cy_
+                wy = feet[k][1] + R[1][0] * cx + R[1][1] * cy_
                 zx += f * wx
                 zy += f * wy
                 zz += f * feet[k][2]

@@ -300,11 +300,16 @@ class WalkingController:
             tilt = max(abs(roll_w), abs(pitch_w))
             if tilt > p.landing_tilt:
                 # landing orientation control (IV-A): a sole that is not flat (an edge,
-                # a block) touches only along a line; keep its CoP near the sole centre
-                # so the compliant ankle lets it settle instead of rolling it over
+                # a block, a heel strike) touches only along a line; keep its CoP near
+                # the sole centre and pull it gently towards flat in the world, so the
+                # compliant ankle lets it settle instead of rolling it over its edge
                 sx = (p.sole.offset_x - p.landing_cop_range, p.sole.offset_x + p.landing_cop_range)
                 sy = (-p.landing_cop_range, p.landing_cop_range)
                 tf = limit_to_sole(tf, F[f][2], sx, sy)
+                cmd.kp[ip] = cmd.kp[ir] = p.servo.swing_ankle_kp
+                cmd.kd[ip] = cmd.kd[ir] = p.servo.swing_ankle_kd
+                cmd.q_des[ip] = float(s.q[ip]) - pitch_w
+                cmd.q_des[ir] = float(s.q[ir]) - roll_w
             else:
                 tf = limit_to_sole(tf, F[f][2], self._sole_x, self._sole_y)
             tp, tr = ankle_joint_torques(tf, float(s.q[ir]))

@@ -43,6 +43,7 @@ LIMITS = {
     "adjust.deadband": (0.0, 0.1),
     "adjust.cp_error_threshold": (0.0, 0.2),
     "adjust.freeze_s": (0.0, 0.1),
+    "adjust.swing_speed": (0.0, 5.0),
     "estimator.com_acc_noise": (0.01, 100.0),
     "estimator.com_meas_noise": (1e-5, 0.1),
     "estimator.disturbance_noise": (0.0, 10000.0),

@@ -92,3 +92,15 @@ def test_adjustments_reset_at_step_start():
     pl.adjust_step(2, (0.0, 0.08), -0.1)
     assert pl.segments[2].delta_xi == (0.0, 0.08) and pl.segments[2].delta_t == -0.1
     assert pl.segments[3].delta_xi == (0.0, 0.0) and pl.segments[3].delta_t == 0.0
+
+
+def test_late_in_the_swing_the_step_is_lengthened_until_the_foot_can_reach():
+    """Time first would land at the planned time, but the swing foot cannot travel the
+    needed distance in the short remainder: the step is lengthened instead."""
+    ad = adj()
+    args = dict(rem=0.1 + 0.12, elapsed=0.48)
+    free = solve(ad, (0.0, 0.10), (0.0, -0.03), (0.0, -0.2), **args)
+    lim = ad.solve((0.0, 0.10), (0.0, -0.03), (0.0, -0.2), (0.0, 0.065), 0.22, 0.1, 0.48, (0.0, 0.1),
+                   (0.0, -0.1), True, swing_pos=(0.0, 0.1))
+    assert lim.delta_t > free.delta_t
+    assert lim.delta_t <= LIM.max_delay + 1e-12

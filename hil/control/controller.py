@@ -412,8 +412,10 @@ class WalkingController:
         ref = self._delay[0].cp
         if math.hypot(est.cp[0] - ref[0], est.cp[1] - ref[1]) < p.adjust.cp_error_threshold:
             return
+        sw_pos = (float(self._feet_cmd[seg.swing][0]), float(self._feet_cmd[seg.swing][1]))
         adj = self.adjustor.solve(est.cp, czmp, dP, xi_eos0, t_end0 - t, p.gait.dsp_time,
-                                  t - seg.t_start, target0, est.feet[seg.stance][:2], seg.swing == LEFT)
+                                  t - seg.t_start, target0, est.feet[seg.stance][:2], seg.swing == LEFT,
+                                  sw_pos if p.adjust.swing_speed > 0 else None)
         if adj is None:
             return
         if self.debug:

@@ -70,6 +70,7 @@ class AdjustorLimits:
     deadband: float = 0.01            # m, |dP_cZMP| below which nothing changes
     cp_error_threshold: float = 0.03  # m, |xi_m - xi_ref| below which nothing changes
     freeze_s: float = 0.02            # s before touchdown
+    swing_speed: float = 1.0          # m/s, mean horizontal speed the swing foot can still make
 
 
 @dataclass
@@ -95,8 +96,10 @@ class StepAdjustor:
 
     def solve(self, xi: Point, P: Point, dP: Point, xi_eos_plan: Point, dT_plan: float,
               dsp_time: float, ssp_elapsed: float, landing_plan: Point, stance: Point,
-              swing_is_left: bool) -> Adjustment | None:
+              swing_is_left: bool, swing_pos: Point | None = None) -> Adjustment | None:
         """`dT_plan`: remaining time to the (unadjusted) end of the step, DSP included.
+        `swing_pos`: where the swing foot is now; with it the step time is also chosen so
+        that the swing foot can still reach the landing point (see `_reachable_time`).
         Returns None when nothing is to change (dP inside the deadband)."""
         if math.hypot(dP[0], dP[1]) <= self.lim.deadband:
             return None
@@ -122,6 +125,9 @@ class StepAdjustor:
             else:
                 r = r_lo if ab <= 0 else r_plan
             r = min(r_hi, max(r_lo, r))
+            if swing_pos is not None and self.use_position:
+                r = self._reachable_time(r, r_lo, r_hi, xi, P, xi_eos_plan, dsp_time, landing_plan, stance,
+                                         swing_is_left, swing_pos)
             dT = r + dsp_time
         d_xi = (0.0, 0.0)
         if self.use_position:
@@ -130,3 +136,32 @@ class StepAdjustor:
             got = self.clamp_landing(want, stance, swing_is_left)
             d_xi = (got[0] - landing_plan[0], got[1] - landing_plan[1])
         return Adjustment(dT - dT_plan, d_xi)
+
+    def _landing_for(self, r: float, xi, P, xi_eos_plan, dsp_time, landing_plan, stance, swing_is_left) -> Point:
+        pred = xi_eos_from(xi, P, self.w, r + dsp_time)
+        want = (landing_plan[0] + pred[0] - xi_eos_plan[0], landing_plan[1] + pred[1] - xi_eos_plan[1])
+        return self.clamp_landing(want, stance, swing_is_left)
+
+    def _reachable_time(self, r0, r_lo, r_hi, xi, P, xi_eos_plan, dsp_time, landing_plan, stance,
+                        swing_is_left, swing_pos) -> float:
+        """Deviation from IV-D, and why: time first (r0) assumes the swing foot can land
+        anywhere in time. Late in a swing it cannot; then the earliest remaining time at
+        which the needed landing point is within reach (distance <= swing_speed * r) is
+        taken, or, if none is, the one that leaves the least out of reach - usually a
+        later touchdown, giving the foot the time to get there."""
+        def shortfall(r):
+            L = self._landing_for(r, xi, P, xi_eos_plan, dsp_time, landing_plan, stance, swing_is_left)
+            return math.hypot(L[0] - swing_pos[0], L[1] - swing_pos[1]) - self.lim.swing_speed * r
+        if shortfall(r0) <= 0.0:
+            return r0
+        best_r, best = r0, shortfall(r0)
+        n = 15
+        for i in range(n + 1):
+            r = r_lo + (r_hi - r_lo) * i / n
+            sf = shortfall(r)
+            if sf <= 0.0 and (best > 0.0 or r < best_r):
+                if best > 0.0 or abs(r - r0) < abs(best_r - r0):
+                    best_r, best = r, sf
+            elif best > 0.0 and sf < best:
+                best_r, best = r, sf
+        return best_r

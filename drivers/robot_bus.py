@@ -41,6 +41,9 @@ from .factory import close_buses, open_buses
 from .health import BusHealth, BusStats, DeviceHealth, MotorHealth
 
 
+POLL_SAFETY_DEADLINE_S = 10.0
+
+
 class _BusIo:
     """One bus: its python-can handle, its devices' id table and its counters."""
 
@@ -102,7 +105,8 @@ class RobotBus:
     ``buses``: already-open python-can buses by name (default: opened from ``cfg``
     and closed by ``close()``). ``poll``: for in-process tests only, a callable that
     runs the device side (the emulator) while the drain waits; it returns False when
-    the device side is idle, so the drain ends without waiting for the deadline.
+    the device side is idle, so the drain ends without waiting for the deadline (which
+    then only bounds a wedged device side: ``POLL_SAFETY_DEADLINE_S``).
     """
 
     def __init__(self, cfg: BusConfig, buses: dict[str, can.BusABC] | None = None,
@@ -132,7 +136,12 @@ class RobotBus:
         self._sync_msgs = [(io, io.message(p.SYNC_ID, 1)) for io in self._io]
         self._filenos = [io.fileno for io in self._io]
         self._can_select = all(f is not None for f in self._filenos)
-        self._deadline_s = cfg.host.rx_deadline_ms * 1e-3
+        # In-process (``poll``) the device side says when it is idle, which ends the
+        # drain; a wall-clock deadline there would make lock-step runs depend on the
+        # machine's load (a stall mid-drain = frames left for the next tick). It stays
+        # only as a bound against a wedged device side.
+        self._deadline_s = (cfg.host.rx_deadline_ms * 1e-3 if poll is None
+                            else POLL_SAFETY_DEADLINE_S)
         self._tx_timeout = cfg.host.tx_timeout_ms * 1e-3
         self._max_frames = cfg.host.max_frames_per_tick
         self.tick_count = 0

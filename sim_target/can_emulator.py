@@ -288,6 +288,7 @@ class _BusSide:
     last_sync: int | None = None     # counter of the last SYNC
     outbox: list[tuple[int, bytes]] = field(default_factory=list)  # lockstep late reply
     outbox_counter: int | None = None
+    held: can.Message | None = None  # lockstep: next SYNC, waiting for the pending step
 
 
 class CanEmulator:
@@ -378,27 +379,57 @@ class CanEmulator:
     # ------------------------------------------------------------ receive
     def poll(self) -> bool:
         """Handle every frame waiting on every bus (non-blocking). Returns True if
-        anything was received or sent (used as ``RobotBus(poll=...)`` in tests)."""
+        anything was received or sent (used as ``RobotBus(poll=...)`` in tests).
+
+        Lock-step: a bus that brings the next SYNC while the pending step still waits
+        for other buses is not read further until that step is done (its SYNC is held),
+        so a backlog (a stalled emulator, the host gone on after its deadline) is worked
+        off one step per SYNC, with every frame in its own period."""
         did = False
-        for side in self.sides:
-            while True:
-                msg = side.bus.recv(0)
-                if msg is None:
-                    break
-                did = True
-                self._on_frame(side, msg)
-        if self._lockstep and self._pending_counter is not None:
-            waited = self._wall() - self._pending_since
-            if waited * 1e3 >= self.cfg.sync_gather_ms:
-                self.stats.gather_timeouts += 1
-                self._step()
-                did = True
+        progress = True
+        while progress:
+            progress = False
+            for side in self.sides:
+                if side.held is not None:
+                    if self._ahead(side, side.held):
+                        continue
+                    msg, side.held = side.held, None
+                    progress = True
+                    self._on_frame(side, msg)
+                while side.held is None:
+                    msg = side.bus.recv(0)
+                    if msg is None:
+                        break
+                    progress = True
+                    self._on_frame(side, msg)
+            if self._lockstep and self._pending_counter is not None:
+                waited = self._wall() - self._pending_since
+                if waited * 1e3 >= self.cfg.sync_gather_ms:
+                    self.stats.gather_timeouts += 1
+                    self._step()
+                    progress = True
+            did = did or progress
         return did
+
+    def _ahead(self, side: _BusSide, msg: can.Message) -> bool:
+        """Lock-step: ``msg`` is a SYNC for a later tick on a bus that already has the
+        pending SYNC (its queue ran ahead of the other buses')."""
+        if (not self._lockstep or self._pending_counter is None
+                or msg.arbitration_id != p.SYNC_ID or msg.is_error_frame
+                or side.last_sync != self._pending_counter):
+            return False
+        try:
+            return codec.decode_sync(bytes(msg.data)).counter != self._pending_counter
+        except codec.FrameError:
+            return False
 
     def _on_frame(self, side: _BusSide, msg: can.Message) -> None:
         arb = msg.arbitration_id
         if msg.is_error_frame or arb & p.FEEDBACK_BIT or msg.is_extended_id:
             return                        # own feedback echo / other devices / errors
+        if self._ahead(side, msg):
+            side.held = msg               # read on once the pending step is done
+            return
         self.stats.frames_in += 1
         data = bytes(msg.data)
         try:

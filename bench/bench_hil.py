@@ -1,0 +1,429 @@
+"""Benchmark of the HIL process in real time (not a test): the controller process
+(``hil controller --clock realtime``) and the fake robot (``hil sim``, MuJoCo behind
+the CAN emulator, physics at wall-clock pace) as two processes over CAN-over-UDP
+and LCM inside a private network namespace, the robot standing then walking in
+place for the whole run.
+
+    python bench/bench_hil.py [--duration 60] [--rates 250,333.333,1000] [--sweep-duration 15]
+    python bench/bench_hil.py --spy-log RUN.lcmlog       # only the decoded channel list
+
+1. 500 Hz for ``--duration`` s: tick busy time (read .. LCM: the whole tick's work)
+   and the core's compute time (estimate + control + safety), lateness after each
+   absolute deadline (p50 / p99 / max), overruns (count and %), periods skipped, CAN
+   frames per tick (both directions, counted by the fake robot), the real-time
+   set-up of both processes (SCHED_FIFO, CPU pinning, mlockall: "not permitted"
+   is reported, not hidden) and whether the robot walked the whole time.
+2. The same, shorter, at each of ``--rates`` (the 500 Hz run counts as one): the
+   control core's rate_hz, the loop's and the fake robot's are changed together
+   (temporary copies of the configs; the repository's files are not touched);
+   the highest rate with <= 0.1 % overruns and no fault is printed.
+3. ``hil spy`` without a display: the run is recorded with ``lcm-logger`` and
+   every channel of the log is decoded with the project's Java types (the jar
+   ``hil spy`` puts on CLASSPATH) through lcm-spy's own type lookup
+   (``lcm.spy.LCMTypeDatabase``, by fingerprint), as lcm-spy's channel table:
+   channel, type, messages, rate, bandwidth, undecodable, and the last message's
+   fields. The command is printed with the table.
+
+The default run takes about 2 minutes. Every child has a timeout and is killed
+(process group) on failure. The last line with ``--json`` is one JSON object.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from hil import netns  # noqa: E402
+
+CONFIG = ROOT / "config"
+LCM_PORT = 7741
+MAX_OVERRUN_PCT = 0.1
+
+
+# ====================================================================== hil spy, headless
+SPY_JAVA = r"""
+import java.io.*;
+import java.lang.reflect.*;
+import java.util.*;
+import lcm.logging.Log;
+import lcm.spy.LCMTypeDatabase;
+
+/** lcm-spy's channel table, headless: every event of a log looked up by its
+ *  fingerprint in lcm-spy's type database (the jars on CLASSPATH) and decoded. */
+public class SpyDecode {
+    static class Chan { String type = "?"; long n, bad, bytes, first = -1, last; Object lastMsg; }
+
+    static String show(Object v) throws Exception {
+        if (v == null) return "null";
+        Class<?> c = v.getClass();
+        if (c.isArray()) {
+            int n = Array.getLength(v);
+            StringBuilder sb = new StringBuilder("[");
+            for (int i = 0; i < Math.min(n, 4); i++) sb.append(i > 0 ? ", " : "").append(show(Array.get(v, i)));
+            if (n > 4) sb.append(", ... (").append(n).append(")");
+            return sb.append("]").toString();
+        }
+        if (v instanceof Double || v instanceof Float) return String.format("%.4g", ((Number) v).doubleValue());
+        if (v instanceof String) return "\"" + v + "\"";
+        return v.toString();
+    }
+
+    public static void main(String[] args) throws Exception {
+        LCMTypeDatabase db = new LCMTypeDatabase();
+        Log log = new Log(args[0], "r");
+        TreeMap<String, Chan> chans = new TreeMap<>();
+        while (true) {
+            Log.Event ev;
+            try { ev = log.readNext(); } catch (EOFException e) { break; }
+            Chan ch = chans.computeIfAbsent(ev.channel, k -> new Chan());
+            ch.n++; ch.bytes += ev.data.length;
+            if (ch.first < 0) ch.first = ev.utime;
+            ch.last = ev.utime;
+            Class<?> cls = null;
+            if (ev.data.length >= 8) {
+                long fp = new DataInputStream(new ByteArrayInputStream(ev.data)).readLong();
+                cls = db.getClassByFingerprint(fp);
+            }
+            if (cls == null) { ch.bad++; continue; }
+            try {
+                ch.lastMsg = cls.getConstructor(byte[].class).newInstance((Object) ev.data);
+                ch.type = cls.getName();
+            } catch (Exception e) { ch.bad++; }
+        }
+        log.close();
+        System.out.println(String.format("%-16s %-32s %8s %8s %10s %11s", "Channel", "Type",
+                                         "NumMsgs", "Hz", "Bandwidth", "Undecodable"));
+        for (Map.Entry<String, Chan> e : chans.entrySet()) {
+            Chan c = e.getValue();
+            double span = (c.last - c.first) / 1e6;
+            double hz = c.n > 1 && span > 0 ? (c.n - 1) / span : 0.0;
+            double kbs = span > 0 ? c.bytes / span / 1024.0 : 0.0;
+            System.out.println(String.format("%-16s %-32s %8d %8.1f %7.1fKB/s %11d", e.getKey(), c.type,
+                                             c.n, hz, kbs, c.bad));
+        }
+        for (Map.Entry<String, Chan> e : chans.entrySet()) {
+            Object m = e.getValue().lastMsg;
+            if (m == null) continue;
+            StringBuilder sb = new StringBuilder("  " + e.getKey() + " last:");
+            int k = 0;
+            for (Field f : m.getClass().getFields()) {
+                if (Modifier.isStatic(f.getModifiers())) continue;
+                if (k++ >= 10) { sb.append(" ..."); break; }
+                sb.append(" ").append(f.getName()).append("=").append(show(f.get(m)));
+            }
+            System.out.println(sb);
+        }
+    }
+}
+"""
+
+
+def spy_decode(log: Path, cache_dir: str | None = None, timeout_s: float = 120.0) -> tuple[str, str]:
+    """(command, output): the channel table of ``log`` decoded as lcm-spy does."""
+    from lcmtypes.java_jar import build_jar
+    from lcmtypes.tools import find_jar
+    jar = build_jar(cache_dir)
+    with tempfile.TemporaryDirectory(prefix="spydecode-") as tmp:
+        src = Path(tmp) / "SpyDecode.java"
+        src.write_text(SPY_JAVA)
+        jars = [find_jar("lcm.jar")]        # lcm.spy.LCMTypeDatabase; our types after it
+        cp = os.pathsep.join([*jars, str(jar)])
+        cmd = ["java", "-Djava.awt.headless=true", "-cp", cp, str(src), str(log)]
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s,
+                           env=dict(os.environ, CLASSPATH=str(jar)))   # as hil spy sets it
+        if r.returncode != 0:
+            raise RuntimeError(f"java SpyDecode failed ({r.returncode}): {r.stderr.strip()}")
+        # lcm-spy's class scan names every GUI class it cannot load without the chart
+        # jars (harmless, lcm-spy prints the same): counted, not shown
+        lines, noise = [], 0
+        for ln in r.stdout.splitlines():
+            if ln.startswith("ClassDiscoverer:"):
+                noise += 1
+            elif not (ln.startswith(" ") and ln.strip().split(":")[0] in ("jar", "class")):
+                lines.append(ln)
+        if noise:
+            lines.insert(0, f"(lcm-spy's class scan skipped {noise} GUI classes of lcm.jar)")
+        shown = " ".join(["java", "-Djava.awt.headless=true", "-cp",
+                          ":".join([*(Path(j).name for j in jars), jar.name]),
+                          "SpyDecode.java", str(log)])
+        return f"CLASSPATH={jar} {shown}", "\n".join(lines) + "\n"
+
+
+# ====================================================================== configs
+def _fmt_rate(rate: float) -> str:
+    return f"{rate:g}"
+
+
+def write_configs(rate: float, work: Path, url: str) -> tuple[Path, Path]:
+    """(controller process config, sim config) for ``rate`` Hz in ``work``: copies
+    of the repository's files with the rates changed (core, loop, fake robot)."""
+    work.mkdir(parents=True, exist_ok=True)
+    r = repr(float(rate))
+    ctl_core = CONFIG / "controller.toml"
+    proc = (CONFIG / "controller_process.toml").read_text()
+    if abs(rate - 500.0) > 1e-9:
+        core = re.sub(r"(?m)^rate_hz = 500\.0", f"rate_hz = {r}", ctl_core.read_text())
+        if f"rate_hz = {r}" not in core:
+            raise RuntimeError("controller.toml: no 'rate_hz = 500.0' line to change")
+        ctl_core = work / "controller.toml"
+        ctl_core.write_text(core)
+        proc = re.sub(r"(?m)^rate_hz = 500\.0", f"rate_hz = {r}", proc)
+    proc = proc.replace('controller = "controller.toml"', f'controller = "{ctl_core}"')
+    proc = proc.replace('buses = "buses.toml"', f'buses = "{CONFIG / "buses.toml"}"')
+    proc_path = work / "controller_process.toml"
+    proc_path.write_text(proc)
+    from hil.hil_run import toml_dumps
+    with open(CONFIG / "sim_can.toml", "rb") as fh:
+        sim = tomllib.load(fh)
+    sim["buses"] = str(CONFIG / "buses.toml")
+    sim["plant"] = {"factory": "sim_target.lcm_sim_bridge:bridged_robot_sim",
+                    "args": {"url": url, "gt_rate_hz": 50.0, "gantry": True}}
+    sim.setdefault("clock", {}).update({"mode": "realtime", "control_rate_hz": float(rate)})
+    sim.setdefault("run", {}).update({"idle_timeout_s": 0.0, "duration_s": 0.0, "max_steps": 0})
+    sim_path = work / "sim.toml"
+    sim_path.write_text(toml_dumps(sim, inline={"args"}))
+    (work / "script.toml").write_text(toml_dumps({"command": [
+        {"command": "stand"},
+        {"command": "walk", "when_state": "stand", "for_s": 1.0, "steps": 0, "step_length": 0.0}]}))
+    return proc_path, sim_path
+
+
+# ====================================================================== machine load
+def _cpu_now() -> tuple[float, float]:
+    """(CPU-seconds the whole machine has been busy, CPU-seconds of this process and
+    its waited-for children): their difference over a run is what others used."""
+    import resource
+    with open("/proc/stat") as fh:
+        f = [int(x) for x in fh.readline().split()[1:]]
+    busy = (f[0] + f[1] + f[2] + f[5] + f[6] + (f[7] if len(f) > 7 else 0)) / os.sysconf("SC_CLK_TCK")
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return busy, me.ru_utime + me.ru_stime + ch.ru_utime + ch.ru_stime
+
+
+# ====================================================================== one run
+def run_once(rate: float, duration: float, work: Path, log: Path | None, quiet: bool) -> dict:
+    """Both processes in real time at ``rate`` Hz for ``duration`` s of controller time."""
+    import lcm
+
+    from hil.hil_run import _spawn
+    from hil.monitoring import LcmLogger
+    from lcmtypes import channels
+    url = channels.udpm_url(LCM_PORT)
+    proc_cfg, sim_cfg = write_configs(rate, work, url)
+    env = dict(os.environ, LCM_DEFAULT_URL=url, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1",
+               PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p))
+    ctl_argv = [sys.executable, "-m", "hil.controller_process", "--config", str(proc_cfg),
+                "--clock", "realtime", "--lcm-url", url, "--script", str(work / "script.toml"),
+                "--duration", str(duration)]
+    sim_argv = [sys.executable, "-m", "sim_target.hil_sim", "--config", str(sim_cfg)]
+    children = []
+    logger = None
+    out: dict = {"rate_hz": rate, "duration_s": duration}
+    t0 = time.monotonic()
+    busy0, ours0 = _cpu_now()
+    try:
+        if log is not None:
+            log.unlink(missing_ok=True)
+            logger = LcmLogger(log, url)
+            logger.start()
+            logger.sync(lcm.LCM(url), 15.0)
+        sim = _spawn("sim", sim_argv, env, False, cpu=0, fifo=70)
+        children.append(sim)
+        out["sim_sched"] = "; ".join(sim.notes)
+        sim.wait_line("hil sim: ready", 60.0)
+        ctl = _spawn("controller", ctl_argv, env, False)
+        children.append(ctl)
+        ctl.wait_line("hil controller: ready", 60.0)
+        rt = ctl.wait_line("hil controller: real-time:", 30.0)
+        out["controller_rt"] = rt.split("real-time: ", 1)[1]
+        if not quiet:
+            print(f"  {rate:g} Hz: running {duration:g} s (controller: {out['controller_rt']}; "
+                  f"fake robot: {out['sim_sched']})", flush=True)
+        rc = ctl.proc.wait(duration + 60.0)
+        ctl.stop()
+        summ = ctl.last_json()
+        if rc != 0 or summ is None:
+            raise RuntimeError(f"controller exited with {rc}: {ctl.tail(12)}")
+        sim.stop(signal.SIGTERM, 20.0)
+        stats = sim.last_json() or {}
+        if logger is not None:
+            try:
+                logger.sync(lcm.LCM(url), 5.0)
+            except (TimeoutError, RuntimeError):
+                pass
+    finally:
+        for c in children:
+            if c.proc.poll() is None:
+                c.kill()
+            (work / f"{c.name}.out").write_text("\n".join(c.lines + ["--- stderr"] + c.err) + "\n")
+        if logger is not None:
+            logger.stop()
+    busy1, ours1 = _cpu_now()
+    wall = time.monotonic() - t0
+    out["cpu_ours"] = round((ours1 - ours0) / wall, 2)
+    out["cpu_others"] = round(max(0.0, (busy1 - busy0) - (ours1 - ours0)) / wall, 2)
+    lp = summ["loop"]
+    steps = max(1, stats.get("steps", 0))
+    walked = [t for t in summ["transitions"] if "-> WALK" in t]
+    faulted = [t for t in summ["transitions"] if "-> FAULT" in t]
+    out.update({
+        "ticks": lp["ticks"], "busy_us": lp["busy_us"], "compute_us": lp["compute_us"],
+        "lateness_us": lp["lateness_us"], "overruns": lp["overruns"],
+        "overrun_pct": lp["overrun_pct"], "skipped_periods": lp["skipped_periods"],
+        "gc_runs": lp["gc_runs"], "slowest_ticks": lp["slowest_ticks"][:3],
+        "final_state": summ["state"], "faults": summ["faults"],
+        "fault_reason": summ["fault_reason"], "steps_completed": summ["steps_completed"],
+        "walked": bool(walked), "transitions": summ["transitions"],
+        "fault_at_s": float(faulted[0].split(" t=")[1].split("]")[0]) if faulted else None,
+        "sim_steps": stats.get("steps", 0),
+        "frames_host_to_robot_per_tick": round(stats.get("frames_in", 0) / steps, 2),
+        "frames_robot_to_host_per_tick": round(stats.get("frames_sent", 0) / steps, 2),
+        "sim_late_syncs": stats.get("late_syncs", 0), "wall_s": round(time.monotonic() - t0, 1)})
+    out["sustained"] = bool(out["overrun_pct"] <= MAX_OVERRUN_PCT and out["faults"] == 0
+                            and out["walked"])
+    return out
+
+
+def nominal_frames(rate: float) -> tuple[float, float]:
+    """Frames per tick the protocol puts on the 6 buses (drivers/protocol.py):
+    host->robot 6 SYNC + 12 motor commands (+ mode requests on a change only);
+    robot->host 12 motor feedback + 2 x 2 F/T + 3 IMU + 12 status frames at 10 Hz."""
+    return 6 + 12, 12 + 4 + 3 + 12 * 10.0 / rate
+
+
+def describe(r: dict) -> list[str]:
+    b, c, lt = r["busy_us"], r["compute_us"], r["lateness_us"]
+    fpt = r["frames_host_to_robot_per_tick"] + r["frames_robot_to_host_per_tick"]
+    return [
+        f"  rate {r['rate_hz']:g} Hz, {r['duration_s']:g} s, {r['ticks']} ticks "
+        f"(period {1e6 / r['rate_hz']:.0f} us)",
+        f"    tick busy (read .. LCM)  p50 {b['p50']:7.0f}  p99 {b['p99']:7.0f}  max {b['max']:8.0f} us",
+        f"    core compute             p50 {c['p50']:7.0f}  p99 {c['p99']:7.0f}  max {c['max']:8.0f} us",
+        f"    lateness                 p50 {lt['p50']:7.0f}  p99 {lt['p99']:7.0f}  max {lt['max']:8.0f} us",
+        f"    overruns {r['overruns']} ({r['overrun_pct']:.4f} %), periods skipped "
+        f"{r['skipped_periods']}, gc runs {r['gc_runs']}",
+        f"    CAN frames per tick (received by the fake robot / sent by it, per SYNC step): "
+        f"{r['frames_host_to_robot_per_tick']:.2f} host->robot + "
+        f"{r['frames_robot_to_host_per_tick']:.2f} robot->host = {fpt:.2f} on 6 buses "
+        f"(protocol: {nominal_frames(r['rate_hz'])[0]:.2f} + {nominal_frames(r['rate_hz'])[1]:.2f})",
+        f"    robot: {'walked' if r['walked'] else 'did NOT walk'}, {r['steps_completed']} steps, "
+        f"final state {r['final_state']}, faults {r['faults']}"
+        + (f": FAULT at t={r['fault_at_s']:.2f} s ({r['fault_reason']}); from then on the "
+           "loop sent the safe state (no core compute)" if r["fault_reason"] else ""),
+        f"    sustained (<= {MAX_OVERRUN_PCT} % overruns, no fault): "
+        f"{'YES' if r['sustained'] else 'NO'}",
+        f"    machine: this benchmark's processes used {r['cpu_ours']:.2f} CPUs, everything else "
+        f"(other processes, interrupts) {r['cpu_others']:.2f} of {os.cpu_count()}",
+    ]
+
+
+# ====================================================================== main
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python bench/bench_hil.py",
+                                 description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration", type=float, default=60.0, help="the 500 Hz run (s, default 60)")
+    ap.add_argument("--rates", default="250,333.333,1000",
+                    help="other rates to try (Hz, comma-separated; 500 is the main run)")
+    ap.add_argument("--sweep-duration", type=float, default=15.0, help="s per other rate")
+    ap.add_argument("--no-sweep", action="store_true")
+    ap.add_argument("--workdir", default=None, help="keep configs, logs and outputs here")
+    ap.add_argument("--spy-log", default=None, metavar="LCMLOG",
+                    help="only decode this log as lcm-spy would (no run)")
+    ap.add_argument("--cache-dir", default=None, help="types jar cache (default ~/.cache)")
+    ap.add_argument("--json", action="store_true")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    a = build_parser().parse_args(argv)
+    if a.spy_log:
+        cmd, table = spy_decode(Path(a.spy_log), a.cache_dir)
+        print(f"hil spy, headless: {cmd}")
+        print(table, end="")
+        return 0
+    if not 1.0 <= a.duration <= 3600 or not 1.0 <= a.sweep_duration <= 3600:
+        raise SystemExit("--duration and --sweep-duration must be in 1..3600 s")
+    rates = [] if a.no_sweep else [float(x) for x in a.rates.split(",") if x.strip()]
+    if any(not 50 <= r <= 2000 for r in rates):
+        raise SystemExit("--rates must be within 50..2000 Hz (the loop's limits)")
+    if not netns.inside():
+        why = netns.unavailable_reason()
+        if why:
+            print(f"bench_hil: error: {why}", file=sys.stderr)
+            return netns.EXIT_UNAVAILABLE
+        sys.stdout.flush()
+        os.execvp("unshare", netns.wrap([sys.executable, str(Path(__file__).resolve()), *argv]))
+    work = Path(a.workdir) if a.workdir else Path(tempfile.mkdtemp(prefix="bench_hil_"))
+    t0 = time.monotonic()
+    print(f"bench_hil: controller + fake robot in real time, private network namespace, "
+          f"{os.cpu_count()} CPUs; work dir {work}", flush=True)
+    log = work / "run500.lcmlog"
+    try:
+        main_run = run_once(500.0, a.duration, work / "rate500", log, False)
+    except Exception as e:  # noqa: BLE001
+        print(f"bench_hil: error: the 500 Hz run failed: {type(e).__name__}: {e} "
+              f"(outputs in {work / 'rate500'})", file=sys.stderr)
+        return 1
+    print("\n".join(describe(main_run)), flush=True)
+    print(f"    real-time set-up: controller: {main_run['controller_rt']}; fake robot: "
+          f"{main_run['sim_sched'] or 'default'}", flush=True)
+    sweep = [main_run]
+    for rate in rates:
+        if abs(rate - 500.0) < 1e-9:
+            continue
+        try:
+            r = run_once(rate, a.sweep_duration, work / f"rate{rate:g}", None, False)
+        except Exception as e:  # noqa: BLE001 - a rate the process cannot run at is a result
+            r = {"rate_hz": rate, "sustained": False, "error": f"{type(e).__name__}: {e}"}
+            print(f"  rate {rate:g} Hz: FAILED: {r['error']}", flush=True)
+        else:
+            print("\n".join(describe(r)), flush=True)
+        sweep.append(r)
+    sweep.sort(key=lambda r: r["rate_hz"])
+    ok = [r["rate_hz"] for r in sweep if r.get("sustained")]
+    print("\nrate sweep (overruns %, faults, sustained):")
+    for r in sweep:
+        if "error" in r:
+            print(f"  {r['rate_hz']:8.3f} Hz: run failed: {r['error']}")
+            continue
+        print(f"  {r['rate_hz']:8.3f} Hz: {r['overruns']:6d} overruns of {r['ticks']:6d} ticks "
+              f"({r['overrun_pct']:.3f} %), busy p99 {r['busy_us']['p99']:.0f} us, lateness p99 "
+              f"{r['lateness_us']['p99']:.0f} us, faults {r['faults']}, other load "
+              f"{r['cpu_others']:.2f} CPUs: {'yes' if r['sustained'] else 'no'}")
+    best = max(ok) if ok else None
+    print(f"highest rate sustained with <= {MAX_OVERRUN_PCT} % overruns and no fault: "
+          + (f"{best:g} Hz" if best else "none of the rates tried"))
+    spy = None
+    if shutil.which("java") and shutil.which("javac") and log.is_file():
+        try:
+            cmd, table = spy_decode(log, a.cache_dir)
+            spy = {"command": cmd, "table": table}
+            print(f"\nhil spy, headless (the 500 Hz run's LCM log decoded with the Java types):\n"
+                  f"  {cmd}\n{table}", end="")
+        except (RuntimeError, OSError, subprocess.TimeoutExpired) as e:
+            print(f"\nhil spy, headless: failed: {e}")
+    else:
+        print("\nhil spy, headless: skipped (no JDK, or no log)")
+    print(f"bench_hil: done in {time.monotonic() - t0:.0f} s")
+    if a.json:
+        print(json.dumps({"main": main_run, "sweep": sweep, "highest_sustained_hz": best,
+                          "spy": spy}, separators=(",", ":")))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

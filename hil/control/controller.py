@@ -63,7 +63,8 @@ class WalkingController:
         self.swing = SwingTrajectory(params.swing_height, params.landing_depth, freeze_s=params.adjust.freeze_s,
                                      lift_s=params.swing_lift_time)
         self.n_delay = max(1, int(round(params.dT_cpt / self.dt)))
-        self.telemetry = Telemetry()
+        self._telemetry = Telemetry()
+        self._tm_args = None
         self.estimator: StateEstimator | None = None
         self.plan: FootstepPlan | None = None
         self.initialized = False
@@ -227,10 +228,10 @@ class WalkingController:
             t0 = self._step_base[3]
             moved = math.hypot(seg.target[0] - t0[0], seg.target[1] - t0[1])
             pos = self.swing.update(t, seg.target, ground, seg.t_end - p.gait.dsp_time, self.dt, moved)
-            self._feet_cmd[sw] = np.array(pos)
-            self._feet_cmd[st] = np.array(est.feet[st])
+            fc = [None, None]
+            fc[sw], fc[st] = pos, est.feet[st]
         else:
-            self._feet_cmd[0], self._feet_cmd[1] = np.array(est.feet[0]), np.array(est.feet[1])
+            fc = [est.feet[0], est.feet[1]]
         zg = float(est.feet[seg.stance][2]) if in_ssp else 0.5 * float(est.feet[0][2] + est.feet[1][2])
         com_t = np.array((xu[0], xu[1], zg + p.com_height))
         # foot force difference control (double support): the stiff position-controlled
@@ -246,8 +247,9 @@ class WalkingController:
             self._dz += self.dt * p.fdc_gain * (dF_des - dF)
         self._dz *= self._fdc_leak
         self._dz = min(p.fdc_max, max(-p.fdc_max, self._dz))
-        self._feet_cmd[0] = self._feet_cmd[0] + np.array((0.0, 0.0, -0.5 * self._dz))
-        self._feet_cmd[1] = self._feet_cmd[1] + np.array((0.0, 0.0, 0.5 * self._dz))
+        h = 0.5 * self._dz
+        self._feet_cmd[0] = np.array((fc[0][0], fc[0][1], fc[0][2] - h))
+        self._feet_cmd[1] = np.array((fc[1][0], fc[1][1], fc[1][2] + h))
         q_des = self.kin.ik(com_t, (self._feet_cmd[0], self._feet_cmd[1]))
 
         # -- ZMP distributor (eq. 10-12) ---------------------------------------------------
@@ -319,8 +321,19 @@ class WalkingController:
             cmd.qd_des[ip] = cmd.qd_des[ir] = 0.0
             ankle_tau[2 * f], ankle_tau[2 * f + 1] = tp, tr
 
-        self._fill_telemetry(t, k, seg, support, est, out, czmp_raw, czmp, dP, alpha, ankle_tau)
+        # telemetry is assembled when read (`telemetry`), not on every tick
+        self._tm_args = (t, k, seg.phase, seg.delta_xi, seg.delta_t, seg.xi_eos, support, est, czmp_raw, czmp,
+                         dP, alpha, ankle_tau, self._feet_cmd[0], self._feet_cmd[1], self._delay[0].cp,
+                         self.steps_completed)
         return cmd
+
+    @property
+    def telemetry(self) -> Telemetry:
+        """The Fig. 8 quantities of the last tick."""
+        if self._tm_args is not None:
+            self._fill_telemetry(*self._tm_args)
+            self._tm_args = None
+        return self._telemetry
 
     # ----------------------------------------------------------------------------------
     def _handle_intent(self, t: float, intent: OperatorIntent, est: Estimate) -> None:
@@ -422,30 +435,31 @@ class WalkingController:
             print(f"adj k={k} t={t:.3f} cp={est.cp} czmp={czmp} dP={dP} dxi={adj.delta_xi} dt={adj.delta_t:.3f} rem={t_end0 - t:.3f}")
         self.plan.adjust_step(k, adj.delta_xi, adj.delta_t)
 
-    def _fill_telemetry(self, t, k, seg, support, est: Estimate, out, czmp_raw, czmp, dP, alpha, ankle_tau):
-        tm = self.telemetry
+    def _fill_telemetry(self, t, k, phase, delta_xi, delta_t, xi_eos, support, est: Estimate, czmp_raw, czmp, dP,
+                        alpha, ankle_tau, foot_l_cmd, foot_r_cmd, cp_ref, steps_completed):
+        tm = self._telemetry
         tm.t = t
-        tm.phase = int(seg.phase)
+        tm.phase = int(phase)
         tm.support = support
         tm.step_index = k
         tm.com = np.array(est.com)
         tm.com_vel = np.array(est.com_vel)
         tm.cp = np.array(est.cp)
-        tm.cp_ref = np.array(self._delay[0].cp)
+        tm.cp_ref = np.array(cp_ref)
         tm.czmp_raw = np.array(czmp_raw)
         tm.czmp = np.array(czmp)
         tm.zmp = np.array(est.zmp)
         tm.dp_czmp = np.array(dP)
-        tm.delta_xi_eos = np.array(seg.delta_xi)
-        tm.delta_t = seg.delta_t
-        tm.xi_eos = np.array(seg.xi_eos)
+        tm.delta_xi_eos = np.array(delta_xi)
+        tm.delta_t = delta_t
+        tm.xi_eos = np.array(xi_eos)
         tm.foot_l = np.array(est.feet[0])
         tm.foot_r = np.array(est.feet[1])
-        tm.foot_l_des = self._feet_cmd[0].copy()
-        tm.foot_r_des = self._feet_cmd[1].copy()
+        tm.foot_l_des = np.array(foot_l_cmd)
+        tm.foot_r_des = np.array(foot_r_cmd)
         tm.ankle_tau_des = np.array(ankle_tau)
         tm.zmp_alpha = alpha
-        tm.steps_completed = self.steps_completed
+        tm.steps_completed = steps_completed
 
     @property
     def walking(self) -> bool:

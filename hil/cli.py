@@ -11,16 +11,7 @@ import math
 import sys
 
 
-def _finite(name: str):
-    def conv(s: str) -> float:
-        try:
-            v = float(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {s!r}") from None
-        if not math.isfinite(v):
-            raise argparse.ArgumentTypeError(f"{name} must be finite, got {s!r}")
-        return v
-    return conv
+from .config import finite_arg as _finite  # noqa: E402
 
 
 def _transport(p: argparse.ArgumentParser) -> None:

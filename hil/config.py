@@ -75,15 +75,34 @@ def build(cls, data: dict, limits: dict[str, tuple[float, float]], src: str, pre
     return cls(**kw)
 
 
-def load(path: str, cls, limits: dict[str, tuple[float, float]] | None = None):
+def read_toml(path) -> dict:
+    """The TOML file as a dict; ConfigError naming the file if missing or invalid."""
     try:
         with open(path, "rb") as fh:
-            data = tomllib.load(fh)
+            return tomllib.load(fh)
     except FileNotFoundError:
         raise ConfigError(f"config file not found: {path}") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    return build(cls, data, limits or {}, path)
+
+
+def load(path: str, cls, limits: dict[str, tuple[float, float]] | None = None):
+    return build(cls, read_toml(path), limits or {}, path)
+
+
+def finite_arg(name: str):
+    """argparse type: a finite number, the error naming the option."""
+    import argparse
+
+    def conv(s: str) -> float:
+        try:
+            v = float(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {s!r}") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{name} must be finite, got {s!r}")
+        return v
+    return conv
 
 
 def config_path(name: str) -> str:

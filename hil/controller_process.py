@@ -56,7 +56,6 @@ import math  # noqa: E402
 import signal  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
-import tomllib  # noqa: E402
 import traceback  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -64,7 +63,7 @@ from typing import Any, Callable, Sequence  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from hil.config import ConfigError, build  # noqa: E402
+from hil.config import ConfigError, build, read_toml  # noqa: E402
 from hil.control.controller import ControllerError, WalkingController  # noqa: E402
 from hil.control.params import ControllerParams  # noqa: E402
 from hil.control.types import JointCommands, SensorData  # noqa: E402
@@ -167,13 +166,7 @@ def load_process_config(path: str | Path, *, clock: str | None = None,
     from hil.controller_config import load_controller_params
     path = Path(path)
     src = str(path)
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"config file not found: {path}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    data = read_toml(path)
     cfg: ProcessConfig = build(ProcessConfig, data, LIMITS, src)
     if clock is not None:
         cfg = dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, clock=clock))

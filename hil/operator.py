@@ -51,6 +51,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
+from hil.config import finite_arg
 from lcmtypes import channels
 from lcmtypes.messages import (LIMITS, CommandAck, CommandError, OperatorCommand,
                                OperatorCommandKind, PushParams, SimCommand, SimCommandKind)
@@ -243,16 +244,7 @@ def _positive(name: str):
     return conv
 
 
-def _number(name: str):
-    def conv(s: str) -> float:
-        try:
-            v = float(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {s!r}") from None
-        if not math.isfinite(v):
-            raise argparse.ArgumentTypeError(f"{name} must be finite, got {s!r}")
-        return v
-    return conv
+_number = finite_arg
 
 
 def build_cmd_parser() -> argparse.ArgumentParser:

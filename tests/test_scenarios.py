@@ -78,3 +78,13 @@ def test_paper_lateral_push_survives_with_adjustors_and_falls_without():
     assert ok.extra["czmp_saturated_s"] > 0.0
     no = run_push("left", 30.0, opts=ScenarioOptions(ablation="no-adjustors"))
     assert not no.survived
+
+
+def test_terrain_with_low_blocks_survives_deterministically():
+    """Forward walking over seeded random blocks (5 mm: the height this controller
+    manages on every seed; 2 cm is not yet survived, see the closing note)."""
+    a = run_terrain(0.005, 10, 0.15, opts=ScenarioOptions(seed=2))
+    assert a.survived, a.reason
+    assert a.extra["blocks"] > 0 and a.distance_m > 1.0
+    b = run_terrain(0.005, 10, 0.15, opts=ScenarioOptions(seed=2))
+    assert a.to_json() | {"wall_time_s": 0} == b.to_json() | {"wall_time_s": 0}

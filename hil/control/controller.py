@@ -84,7 +84,6 @@ class WalkingController:
             kp[i] = kd[i] = 0.0
         self._kp0, self._kd0 = kp, kd
         self._q_des_prev: np.ndarray | None = None
-        self.debug = False
         self._poly_cache: dict = {}
 
     # ----------------------------------------------------------------------------------
@@ -139,7 +138,6 @@ class WalkingController:
         t = s.t
         kin = self.kin.measure(s.q)
         est = self.estimator.update(s, kin, self._standing)
-        self._last_est = est
         if not all(math.isfinite(v) for v in est.cp + est.com):
             raise ControllerError("estimator produced a non-finite state")
         self._handle_intent(t, intent, est)
@@ -407,8 +405,6 @@ class WalkingController:
             plan.shift_time_from(k, (t + self.p.gait.dsp_time) - seg.t_end)
         sw = seg.swing
         f = est.feet[sw]
-        if self.debug:
-            print(f"land k={k} t={t:.3f} target={seg.target} landed={f}")
         plan.rebase_after_landing(k, f[:2])
         self.steps_completed += 1
         self.resync_cps(t, est)
@@ -431,8 +427,6 @@ class WalkingController:
                                   sw_pos if p.adjust.swing_speed > 0 else None)
         if adj is None:
             return
-        if self.debug:
-            print(f"adj k={k} t={t:.3f} cp={est.cp} czmp={czmp} dP={dP} dxi={adj.delta_xi} dt={adj.delta_t:.3f} rem={t_end0 - t:.3f}")
         self.plan.adjust_step(k, adj.delta_xi, adj.delta_t)
 
     def _fill_telemetry(self, t, k, phase, delta_xi, delta_t, xi_eos, support, est: Estimate, czmp_raw, czmp, dP,

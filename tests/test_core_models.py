@@ -115,3 +115,14 @@ def test_ik_reaches_com_and_feet_targets():
     feet = (np.array([0.05, 0.1, 0.0]), np.array([-0.08, -0.12, 0.03]))
     kin.ik(com, feet, iterations=20)
     assert kin.ik_error(com, feet) < 1e-3
+
+
+def test_control_core_imports_no_io_libraries():
+    """The core is pure: no python-can, lcm or mujoco (DESIGN §1)."""
+    import subprocess
+    import sys
+    code = ("import sys, hil.control.controller, hil.control.step_adjustment, hil.control.estimator;"
+            "bad = [m for m in ('mujoco', 'can', 'lcm', 'sim_target', 'drivers') if m in sys.modules];"
+            "print(bad); sys.exit(1 if bad else 0)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stdout + p.stderr

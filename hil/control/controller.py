@@ -156,7 +156,12 @@ class WalkingController:
                 in_ssp = True
                 elapsed = t - seg.t_start
                 sw = seg.swing
-                if est.contact[sw] and elapsed > 0.5 * seg.ssp_time and self._feet_cmd[sw][2] < self._lift_z + 0.5 * p.swing_height:
+                fc = self._feet_cmd[sw]
+                # a swing foot brushing the ground on its way to a far retargeted landing
+                # point has not landed (it is still travelling there)
+                travelling = math.hypot(seg.target[0] - fc[0], seg.target[1] - fc[1]) > p.landing_travel_m
+                if est.contact[sw] and elapsed > 0.5 * seg.ssp_time and fc[2] < self._lift_z + 0.5 * p.swing_height \
+                        and not travelling:
                     self._land(k, t, est)
                     in_ssp = False
                 elif t >= td_time:

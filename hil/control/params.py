@@ -41,6 +41,7 @@ class ControllerParams:
     fdc_time_constant: float = 1.0      # s, leak of the height difference
     fdc_max: float = 0.03               # m
     cps_resync_error: float = 0.05      # m, CP error that re-seeds the CPS at support changes (0 = never)
+    landing_travel_m: float = 0.05      # m, a contact this far from the landing target is not touchdown
     landing_tilt: float = 0.05          # rad, sole tilt beyond which its CoP is kept central
     landing_cop_range: float = 0.02     # m
     use_step_time: bool = True

@@ -11,6 +11,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hil import monitoring
@@ -106,15 +107,19 @@ def test_hil_log_records_telemetry_in_a_namespace_and_plots_it(tmp_path):
                                          f"{str(log)!r}, {url!r}, {N_SAMPLES}"))
     assert res.returncode == 0, res.stdout + res.stderr
     assert "LOGGER_ALIVE False" in res.stdout, res.stdout
-    assert f"{channels.TELEMETRY}: {N_SAMPLES}" in res.stdout, res.stdout
     assert "logger exit code 0" in res.stdout
+    # udpm over loopback may drop a datagram under load (DESIGN §3: tests must not
+    # depend on it being lossless): nearly all samples, and every one in order
     counts = monitoring.log_summary(log)
-    assert counts[channels.TELEMETRY] == N_SAMPLES and counts[channels.SIM_COMMAND] == 1
+    n = counts.get(channels.TELEMETRY, 0)
+    assert n >= 0.9 * N_SAMPLES, res.stdout
     s = series_from_log(log)
-    assert len(s) == N_SAMPLES
-    assert s.t[-1] == pytest.approx(0.01 * (N_SAMPLES - 1))
-    assert s.dp_czmp[-1, 1] == pytest.approx(-0.05) and s.delta_t[0] == 0.0
-    assert len(s.push_times) == 1 and 0.25 <= s.push_times[0] <= 0.35
+    assert len(s) == n
+    assert np.all(np.diff(s.t) > 0) and s.t[-1] <= 0.01 * (N_SAMPLES - 1) + 1e-9
+    assert np.all(np.isclose(np.round(s.t / 0.01), s.t / 0.01))
+    assert s.dp_czmp[-1, 1] == pytest.approx(-0.05)
+    if counts.get(channels.SIM_COMMAND, 0):
+        assert len(s.push_times) == 1 and 0.25 <= s.push_times[0] <= 0.35
     png = plot_fig8(s, tmp_path / "run.png", title="hil log round trip")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

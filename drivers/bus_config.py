@@ -137,17 +137,21 @@ class BusConfig:
 
 
 # ------------------------------------------------------------------ parsing
-def load_bus_config(path: str | Path) -> BusConfig:
-    """Load and validate a bus configuration TOML file."""
+def read_toml(path: str | Path) -> dict:
+    """A TOML file as a dict; ConfigError naming the file if missing or invalid."""
     path = Path(path)
     try:
         with path.open("rb") as fh:
-            data = tomllib.load(fh)
+            return tomllib.load(fh)
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from None
-    return parse_bus_config(data, source=str(path))
+
+
+def load_bus_config(path: str | Path) -> BusConfig:
+    """Load and validate a bus configuration TOML file."""
+    return parse_bus_config(read_toml(path), source=str(path))
 
 
 def parse_bus_config(data: dict[str, Any], source: str = "<dict>") -> BusConfig:

@@ -306,6 +306,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def child_env(url: str) -> dict:
+    """Environment of the child processes: the LCM URL, single-threaded BLAS, the project
+    on PYTHONPATH."""
+    return dict(os.environ, LCM_DEFAULT_URL=url, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1",
+                PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p))
+
+
+def sim_config(url: str, clock: str, idle_timeout_s: float) -> dict:
+    """config/sim_can.toml for a run: the fake robot with its LCM bridge (pushes, ground
+    truth) on `url`, hanging on the gantry until the motors are enabled."""
+    with open(CONFIG / "sim_can.toml", "rb") as fh:
+        sim = tomllib.load(fh)
+    sim["buses"] = str(CONFIG / "buses.toml")
+    sim["plant"] = {"factory": "sim_target.lcm_sim_bridge:bridged_robot_sim",
+                    "args": {"url": url, "gt_rate_hz": 50.0, "gantry": True}}
+    sim.setdefault("clock", {})["mode"] = clock
+    sim.setdefault("run", {}).update({"idle_timeout_s": idle_timeout_s, "duration_s": 0.0, "max_steps": 0})
+    return sim
+
+
 def run(a: argparse.Namespace) -> dict:
     import lcm
 
@@ -325,17 +345,9 @@ def run(a: argparse.Namespace) -> dict:
     work.mkdir(parents=True, exist_ok=True)
     url = channels.udpm_url(a.lcm_port)
     log_path = Path(a.log) if a.log else work / "run.lcmlog"
-    env = dict(os.environ, LCM_DEFAULT_URL=url, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1",
-               PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH"))
-                                          if p))
+    env = child_env(url)
     # ---- configs
-    with open(CONFIG / "sim_can.toml", "rb") as fh:
-        sim = tomllib.load(fh)
-    sim["buses"] = str(CONFIG / "buses.toml")
-    sim["plant"] = {"factory": "sim_target.lcm_sim_bridge:bridged_robot_sim",
-                    "args": {"url": url, "gt_rate_hz": 50.0, "gantry": True}}
-    sim.setdefault("clock", {})["mode"] = a.clock
-    sim.setdefault("run", {}).update({"idle_timeout_s": 10.0, "duration_s": 0.0, "max_steps": 0})
+    sim = sim_config(url, a.clock, idle_timeout_s=10.0)
     (work / "sim.toml").write_text(toml_dumps(sim, inline={"args"}))
     seq = _sequence(a)
     script_path = work / "script.toml"

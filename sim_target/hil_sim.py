@@ -25,12 +25,11 @@ import importlib
 import json
 import signal
 import sys
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from drivers.bus_config import BusConfig, ConfigError, load_bus_config
+from drivers.bus_config import BusConfig, ConfigError, load_bus_config, read_toml
 
 from .can_emulator import (CanEmulator, DeviceFault, DriverSpec, EmulatorConfig,
                            ErrorFrameFault, FaultSpec, LatencySpec, NoiseSpec, Window)
@@ -185,14 +184,7 @@ def parse_sim_config(data: dict[str, Any], base_dir: Path, source: str = "<dict>
 
 def load_sim_config(path: str | Path) -> SimCanConfig:
     path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
-    return parse_sim_config(data, path.parent, str(path))
+    return parse_sim_config(read_toml(path), path.parent, str(path))
 
 
 def resolve_factory(spec: str) -> Callable[..., Any]:

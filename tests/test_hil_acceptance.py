@@ -45,7 +45,6 @@ import subprocess
 import sys
 import threading
 import time
-import tomllib
 from pathlib import Path
 from typing import Any, Callable
 
@@ -385,23 +384,15 @@ def run_scenario(work: Path) -> dict:
     """The lock-step scenario (inside a private namespace); returns what was seen."""
     from drivers.bus_config import load_bus_config
     from hil import netns
-    from hil.hil_run import RunError, _spawn, toml_dumps
+    from hil.hil_run import RunError, _spawn, child_env, sim_config, toml_dumps
     from hil.monitoring import LcmLogger
     from lcmtypes import channels
     if not netns.inside():
         raise RuntimeError("run_scenario must run inside hil.netns (HIL_NETNS=1)")
     work.mkdir(parents=True, exist_ok=True)
     url = channels.udpm_url(LCM_PORT)
-    env = dict(os.environ, LCM_DEFAULT_URL=url, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1",
-               PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH"))
-                                          if p))
-    with open(CONFIG / "sim_can.toml", "rb") as fh:
-        sim = tomllib.load(fh)
-    sim["buses"] = str(CONFIG / "buses.toml")
-    sim["plant"] = {"factory": "sim_target.lcm_sim_bridge:bridged_robot_sim",
-                    "args": {"url": url, "gt_rate_hz": 50.0, "gantry": True}}
-    sim.setdefault("clock", {})["mode"] = "lockstep"
-    sim.setdefault("run", {}).update({"idle_timeout_s": 30.0, "duration_s": 0.0, "max_steps": 0})
+    env = child_env(url)
+    sim = sim_config(url, "lockstep", idle_timeout_s=30.0)
     (work / "sim.toml").write_text(toml_dumps(sim, inline={"args"}))
     sim_argv = [sys.executable, "-m", "sim_target.hil_sim", "--config", str(work / "sim.toml")]
     ctl_argv = [sys.executable, "-m", "hil.controller_process", "--config",

@@ -283,7 +283,7 @@ class WalkingController:
             alpha = distribution_ratio(czmp, est.feet[0], est.feet[1])
         tau_w = distribute(P3, ankles[0], F[0], ankles[1], F[1], alpha)
 
-        cmd = JointCommands(np.full(N_JOINTS, int(JointMode.IMPEDANCE)), q_des,
+        cmd = JointCommands(np.full(N_JOINTS, int(JointMode.IMPEDANCE)), q_des.copy(),
                             np.zeros(N_JOINTS) if self._q_des_prev is None else (q_des - self._q_des_prev) / self.dt,
                             self._kp0.copy(), self._kd0.copy(), np.zeros(N_JOINTS))
         self._q_des_prev = q_des
@@ -299,7 +299,9 @@ class WalkingController:
                 cmd.kd[ip] = cmd.kd[ir] = p.servo.swing_ankle_kd
                 cmd.q_des[ip] = float(s.q[ip]) - pitch_w
                 cmd.q_des[ir] = float(s.q[ir]) - roll_w
-                cmd.qd_des[ip] = cmd.qd_des[ir] = 0.0
+                # the damping reference is the IK's ankle rate (the rate that keeps the
+                # sole flat while the leg swings): a zero reference would brake the ankle
+                # against the leg's motion and tip the sole by kd x shank rate (~8 deg)
                 continue
             tf = to_foot_frame(tau_w[f], Rl[f])
             tilt = max(abs(roll_w), abs(pitch_w))

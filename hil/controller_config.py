@@ -29,6 +29,7 @@ LIMITS = {
     "cps_resync_error": (0.0, 1.0),
     "fdc_time_constant": (0.05, 100.0),
     "fdc_max": (0.0, 0.1),
+    "support_height_omega": (1.0, 100.0),
     "gait.step_time": (0.3, 3.0),
     "gait.dsp_time": (0.02, 1.0),
     "gait.start_time": (0.2, 5.0),
@@ -55,6 +56,10 @@ LIMITS = {
     "estimator.ft_height": (0.0, 0.2),
     "estimator.ft_behind_sole_center": (-0.1, 0.1),
     "sole.length": (0.1, 0.4),
+    "servo.swing_ankle_kp": (0.0, 1000.0),
+    "servo.swing_ankle_kd": (0.0, 50.0),
+    "servo.landing_ankle_kp": (0.0, 1000.0),
+    "servo.landing_ankle_kd": (0.0, 50.0),
     "sole.width": (0.05, 0.3),
     "sole.offset_x": (-0.1, 0.1),
 }

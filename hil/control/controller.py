@@ -119,6 +119,21 @@ class WalkingController:
         self.initialized = True
         self.steps_completed = 0
         self._q_des_prev = None
+        self._zs = None
+
+    def _support_height(self, z: float) -> float:
+        """Critically damped second-order filter (natural frequency
+        ``support_height_omega``) of the support height: continuous in value and rate."""
+        if self._zs is None:
+            self._zs = [z, 0.0]
+            return z
+        w, dt = self.p.support_height_omega, self.dt
+        h, v = self._zs
+        a = w * w * (z - h) - 2.0 * w * v
+        v += a * dt
+        h += v * dt
+        self._zs = [h, v]
+        return h
 
     def reinitialize(self) -> None:
         """Forget the state: the next `step` re-initialises from its sample (the robot
@@ -230,12 +245,23 @@ class WalkingController:
             ground = float(est.feet[st][2])
             t0 = self._step_base[3]
             moved = math.hypot(seg.target[0] - t0[0], seg.target[1] - t0[1])
-            pos = self.swing.update(t, seg.target, ground, seg.t_end - p.gait.dsp_time, self.dt, moved)
+            pos = self.swing.update(t, seg.target, ground, seg.t_end - p.gait.dsp_time, self.dt, moved,
+                                    late=self._late > 0.0)
             fc = [None, None]
             fc[sw], fc[st] = pos, est.feet[st]
         else:
             fc = [est.feet[0], est.feet[1]]
-        zg = float(est.feet[seg.stance][2]) if in_ssp else 0.5 * float(est.feet[0][2] + est.feet[1][2])
+        # COM height over the support height: the feet's heights weighted as the
+        # distributor shares the load (eq. 11's alpha; the stance foot in single support),
+        # through a critically damped second-order filter, so landing on a block (or
+        # stepping off one) raises the COM smoothly instead of by a step the stiff legs
+        # would turn into a jump
+        if in_ssp:
+            alpha = 0.0 if seg.stance == LEFT else 1.0
+        else:
+            alpha = distribution_ratio(czmp, est.feet[0], est.feet[1])
+        z_sup = (1.0 - alpha) * float(est.feet[0][2]) + alpha * float(est.feet[1][2])
+        zg = self._support_height(z_sup)
         com_t = np.array((xu[0], xu[1], zg + p.com_height))
         # foot force difference control (double support): the stiff position-controlled
         # legs share the load by millimetres of height error, not by the COM position;
@@ -243,7 +269,7 @@ class WalkingController:
         # alpha asks (F_L = (1 - alpha) F, F_R = alpha F).
         # In single support the offset decays smoothly (never jumps at lift-off).
         if not in_ssp:
-            alpha_d = distribution_ratio(czmp, est.feet[0], est.feet[1])
+            alpha_d = alpha
             ftot = max(0.0, est.fz[0]) + max(0.0, est.fz[1])
             dF_des = (1.0 - 2.0 * alpha_d) * ftot
             dF = max(0.0, est.fz[0]) - max(0.0, est.fz[1])
@@ -256,11 +282,7 @@ class WalkingController:
         q_des = self.kin.ik(com_t, (self._feet_cmd[0], self._feet_cmd[1]))
 
         # -- ZMP distributor (eq. 10-12) ---------------------------------------------------
-        if in_ssp:
-            zp = est.feet[seg.stance][2]
-        else:
-            zp = 0.5 * (est.feet[0][2] + est.feet[1][2])
-        P3 = (czmp[0], czmp[1], zp)
+        P3 = (czmp[0], czmp[1], z_sup)
         ankles, F = [], []
         # plain nested lists: numpy's per-element indexing costs more than the arithmetic
         Rl = (est.feet_rot[0].tolist(), est.feet_rot[1].tolist())
@@ -275,12 +297,6 @@ class WalkingController:
             wr = s.ft_left if f == 0 else s.ft_right
             fv = est.feet_rot[f] @ wr.force
             F.append((float(fv[0]), float(fv[1]), float(fv[2])))
-        if support == SUPPORT_LEFT:
-            alpha = 0.0
-        elif support == SUPPORT_RIGHT:
-            alpha = 1.0
-        else:
-            alpha = distribution_ratio(czmp, est.feet[0], est.feet[1])
         tau_w = distribute(P3, ankles[0], F[0], ankles[1], F[1], alpha)
 
         cmd = JointCommands(np.full(N_JOINTS, int(JointMode.IMPEDANCE)), q_des.copy(),
@@ -304,17 +320,20 @@ class WalkingController:
                 # against the leg's motion and tip the sole by kd x shank rate (~8 deg)
                 continue
             tf = to_foot_frame(tau_w[f], Rl[f])
-            tilt = max(abs(roll_w), abs(pitch_w))
-            if tilt > p.landing_tilt:
+            pitched, rolled = abs(pitch_w) > p.landing_tilt, abs(roll_w) > p.landing_tilt
+            if pitched or rolled:
                 # landing orientation control (IV-A): a sole that is not flat (an edge,
                 # a block, a heel strike) touches only along a line; keep its CoP near
-                # the sole centre and pull it gently towards flat in the world, so the
-                # compliant ankle lets it settle instead of rolling it over its edge
-                sx = (p.sole.offset_x - p.landing_cop_range, p.sole.offset_x + p.landing_cop_range)
-                sy = (-p.landing_cop_range, p.landing_cop_range)
+                # that line across it (along it the sole still supports: a sole rolled
+                # on a block's edge keeps its heel-to-toe range) and pull it gently
+                # towards flat in the world, so the compliant ankle lets it settle
+                # instead of rolling it over its edge
+                sx = (p.sole.offset_x - p.landing_cop_range, p.sole.offset_x + p.landing_cop_range) \
+                    if pitched else self._sole_x
+                sy = (-p.landing_cop_range, p.landing_cop_range) if rolled else self._sole_y
                 tf = limit_to_sole(tf, F[f][2], sx, sy)
-                cmd.kp[ip] = cmd.kp[ir] = p.servo.swing_ankle_kp
-                cmd.kd[ip] = cmd.kd[ir] = p.servo.swing_ankle_kd
+                cmd.kp[ip] = cmd.kp[ir] = p.servo.landing_ankle_kp
+                cmd.kd[ip] = cmd.kd[ir] = p.servo.landing_ankle_kd
                 cmd.q_des[ip] = float(s.q[ip]) - pitch_w
                 cmd.q_des[ir] = float(s.q[ir]) - roll_w
             else:

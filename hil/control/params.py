@@ -17,6 +17,8 @@ class ServoGains:
     yaw_kd: float = 15.0
     swing_ankle_kp: float = 60.0   # N*m/rad, swing foot held flat
     swing_ankle_kd: float = 3.0
+    landing_ankle_kp: float = 60.0  # N*m/rad, a tilted landing sole pulled gently flat (IV-A)
+    landing_ankle_kd: float = 3.0
     ankle_pitch_limit: float = 150.0  # N*m
     ankle_roll_limit: float = 100.0
 
@@ -40,6 +42,7 @@ class ControllerParams:
     fdc_gain: float = 0.0005            # m/(N*s), foot force difference control
     fdc_time_constant: float = 1.0      # s, leak of the height difference
     fdc_max: float = 0.03               # m
+    support_height_omega: float = 12.0  # rad/s, COM height follows the support height (critically damped)
     cps_resync_error: float = 0.05      # m, CP error that re-seeds the CPS at support changes (0 = never)
     landing_travel_m: float = 0.05      # m, a contact this far from the landing target is not touchdown
     landing_tilt: float = 0.05          # rad, sole tilt beyond which its CoP is kept central

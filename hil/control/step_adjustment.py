@@ -71,6 +71,7 @@ class AdjustorLimits:
     cp_error_threshold: float = 0.03  # m, |xi_m - xi_ref| below which nothing changes
     freeze_s: float = 0.02            # s before touchdown
     swing_speed: float = 1.0          # m/s, mean horizontal speed the swing foot can still make
+    divergent_only: bool = True       # act only on a projection against the CP's divergence
 
 
 @dataclass
@@ -105,7 +106,7 @@ class StepAdjustor:
             return None
         w, lim = self.w, self.lim
         a = (xi[0] - P[0], xi[1] - P[1])
-        if a[0] * dP[0] + a[1] * dP[1] >= 0.0:
+        if lim.divergent_only and a[0] * dP[0] + a[1] * dP[1] >= 0.0:
             # The projection only limits how fast the ZMP can *accelerate* a lagging CP
             # towards its reference (eq. 18 would lengthen the step, d(dT) ~ +(xi-P).dP);
             # CPT catches the CP up within the step. Only a projection against the

@@ -53,11 +53,13 @@ class SwingTrajectory:
         self._T_xy = self._z_until = duration
 
     def update(self, t: float, target: tuple[float, float], ground_z: float, t_touchdown: float,
-               dt: float, retargeted: float = 0.0) -> tuple[float, float, float]:
-        """Advance to time t + dt; returns the commanded foot position."""
+               dt: float, retargeted: float = 0.0, late: bool = False) -> tuple[float, float, float]:
+        """Advance to time t + dt; returns the commanded foot position. ``late``: the
+        planned touchdown has passed without contact (the caller holds the timeline, so
+        ``t_touchdown`` stays just ahead of ``t``): reach down until contact."""
         rem = t_touchdown - t
         st = self.state
-        if rem <= 0.0:
+        if late or rem <= 0.0:
             # late touchdown: hold x, y and keep reaching down slowly
             for i in (0, 1):
                 st[i] = [st[i][0], 0.0, 0.0]

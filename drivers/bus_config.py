@@ -58,6 +58,8 @@ class HostSpec:
     tx_timeout_ms: float = 0.0      # 0..100, send timeout (0 = non-blocking)
     mode_retry_ticks: int = 25      # 1..100000, resend a mode request this often
     max_frames_per_tick: int = 512  # 16..100000, bound of the drain loop per bus
+    rx_spin_ms: float = 0.0         # 0..1000, busy-poll the drain this long after SYNC
+    #                                 before blocking in select (0 = select only)
 
 
 @dataclass(frozen=True)
@@ -173,6 +175,7 @@ _LIMITS: dict[str, tuple[float, float]] = {
     "watchdog_ms": (1.0, 1000.0), "status_rate_hz": (0.1, 100.0),
     "rx_deadline_ms": (0.05, 1000.0), "tx_timeout_ms": (0.0, 100.0),
     "mode_retry_ticks": (1, 100000), "max_frames_per_tick": (16, 100000),
+    "rx_spin_ms": (0.0, 1000.0),
     "bitrate": (10_000, 1_000_000), "data_bitrate": (10_000, 8_000_000),
     "port": (1024, 65535),
 }

@@ -38,6 +38,7 @@ from .bus_config import BusConfig
 from .devices import Device, FtSensor, Imu, MotorDriver, Part, make_device
 from .errors import BusState, CtrlStatus, ErrClass, decode_error_frame
 from .factory import close_buses, open_buses
+from .frame_io import F_ERROR, F_EXTENDED, frame_io
 from .health import BusHealth, BusStats, DeviceHealth, MotorHealth
 
 
@@ -47,10 +48,15 @@ POLL_SAFETY_DEADLINE_S = 10.0
 class _BusIo:
     """One bus: its python-can handle, its devices' id table and its counters."""
 
-    def __init__(self, name: str, bus: can.BusABC, fd: bool, devices: list[Device]):
-        self.name = name
+    def __init__(self, spec, bus: can.BusABC, devices: list[Device]):
+        self.name = spec.name
         self.bus = bus
-        self.fd = fd
+        self.fd = spec.fd
+        # hot-path frame I/O: python-can's socket directly on udp_multicast (same
+        # bytes on the wire), python-can's send / recv(0) otherwise
+        self.fio = frame_io(bus, spec.interface, spec.channel, spec.port, spec.fd)
+        self.send = self.fio.send
+        self.recv = self.fio.recv
         self.devices = devices
         self.parts: dict[int, tuple[Device, Part]] = {
             part.arbitration_id: (d, part) for d in devices for part in d.parts}
@@ -59,12 +65,7 @@ class _BusIo:
         self.expected = sum(len(d.parts) for d in devices)
         self.missing = 0
         self.frames_this_tick = 0
-        try:
-            self.fileno: int | None = bus.fileno()
-            if not isinstance(self.fileno, int) or self.fileno < 0:
-                self.fileno = None
-        except (NotImplementedError, AttributeError, OSError, ValueError):
-            self.fileno = None
+        self.fileno: int | None = self.fio.fileno
         self.state = BusState.ACTIVE
         self.error_frames = self.warning_frames = self.passive_frames = 0
         self.bus_off_frames = 0
@@ -73,12 +74,8 @@ class _BusIo:
         self.last_send_error: str | None = None
         self.incomplete_ticks = self.overflow_ticks = 0
 
-    def message(self, arbitration_id: int, dlc: int) -> can.Message:
-        return can.Message(arbitration_id=arbitration_id, is_extended_id=False,
-                           data=bytearray(dlc), is_fd=self.fd, bitrate_switch=self.fd)
-
-    def on_error_frame(self, msg: can.Message) -> None:
-        info = decode_error_frame(msg.arbitration_id, msg.data)
+    def on_error_frame(self, arbitration_id: int, data: bytes) -> None:
+        info = decode_error_frame(arbitration_id, data)
         self.error_frames += 1
         self.last_error = info.describe()
         if info.state == BusState.BUS_OFF:
@@ -95,8 +92,8 @@ class _BusIo:
     def stats(self) -> BusStats:
         return BusStats(self.name, self.state, self.error_frames, self.warning_frames,
                         self.passive_frames, self.bus_off_frames, self.last_error,
-                        self.echoes, self.unknown, self.send_errors, self.last_send_error,
-                        self.incomplete_ticks, self.overflow_ticks)
+                        self.echoes, self.unknown + self.fio.malformed, self.send_errors,
+                        self.last_send_error, self.incomplete_ticks, self.overflow_ticks)
 
 
 class RobotBus:
@@ -122,18 +119,17 @@ class RobotBus:
         for spec in cfg.buses:
             devs = [make_device(d) for d in spec.devices]
             self.devices += devs
-            self._io.append(_BusIo(spec.name, self._raw[spec.name], spec.fd, devs))
+            self._io.append(_BusIo(spec, self._raw[spec.name], devs))
         self.motors: list[MotorDriver | None] = [None] * N_JOINTS
-        self._motor_io: list[tuple[MotorDriver, _BusIo, can.Message]] = []
+        self._motor_io: list[tuple[MotorDriver, _BusIo]] = []
         for io in self._io:
             for d in io.devices:
                 if isinstance(d, MotorDriver):
                     self.motors[d.index] = d
-                    self._motor_io.append((d, io, io.message(d.cmd_id, 8)))
+                    self._motor_io.append((d, io))
         self.ft: dict[str, tuple[FtSensor, _BusIo]] = {
             d.side: (d, io) for io in self._io for d in io.devices if isinstance(d, FtSensor)}
         self.imu: Imu | None = next((d for d in self.devices if isinstance(d, Imu)), None)
-        self._sync_msgs = [(io, io.message(p.SYNC_ID, 1)) for io in self._io]
         self._filenos = [io.fileno for io in self._io]
         self._can_select = all(f is not None for f in self._filenos)
         # In-process (``poll``) the device side says when it is idle, which ends the
@@ -142,6 +138,7 @@ class RobotBus:
         # only as a bound against a wedged device side.
         self._deadline_s = (cfg.host.rx_deadline_ms * 1e-3 if poll is None
                             else POLL_SAFETY_DEADLINE_S)
+        self._spin_s = cfg.host.rx_spin_ms * 1e-3 if poll is None else 0.0
         self._tx_timeout = cfg.host.tx_timeout_ms * 1e-3
         self._max_frames = cfg.host.max_frames_per_tick
         self.tick_count = 0
@@ -169,9 +166,8 @@ class RobotBus:
         self.counter = self.tick_count & 0xFF
         self._cmd_counter = self.counter & 0xF
         payload = codec.encode_sync(self.counter)
-        for io, msg in self._sync_msgs:
-            msg.data[:] = payload
-            self._send(io, msg)
+        for io in self._io:
+            self._send(io, p.SYNC_ID, payload)
         self._pending = 0
         for io in self._io:
             io.missing = io.expected
@@ -188,36 +184,42 @@ class RobotBus:
         c = self._cmd_counter
         payloads = [m.command(float(q[m.index]), float(qd[m.index]), float(kp[m.index]),
                               float(kd[m.index]), float(tau[m.index]), c)
-                    for m, _, _ in self._motor_io]
+                    for m, _ in self._motor_io]
         retry = self.cfg.host.mode_retry_ticks
-        for (m, io, msg), payload in zip(self._motor_io, payloads):
+        for (m, io), payload in zip(self._motor_io, payloads):
             want = int(mode[m.index])
             if want != m.requested_mode or (
                     m.reported_mode != want and self.tick_count - m.mode_sent_tick >= retry):
                 self.send_frame(io, m.mode_id, m.mode_request(want, self.counter))
                 m.requested_mode = want
                 m.mode_sent_tick = self.tick_count
-            msg.data[:] = payload
-            self._send(io, msg)
+            self._send(io, m.cmd_id, payload)
 
     def drain(self) -> None:
         """Receive until every expected frame of this tick is in or the deadline
-        passes; then close the tick's freshness bookkeeping."""
-        deadline = self._clock() + self._deadline_s
+        passes; then close the tick's freshness bookkeeping.
+
+        While nothing is waiting: for the first ``host.rx_spin_ms`` the sockets are
+        polled again at once (busy-poll: a dedicated CPU, no wake-up latency -- ~100 us
+        per wake-up on a VM -- and no cold caches after it), after that ``select``
+        blocks until a frame or the deadline."""
+        start = self._clock()
+        deadline = start + self._deadline_s
+        spin_end = start + self._spin_s
         ios = self._io
         while self._pending > 0:
             got = False
             for io in ios:
                 if io.frames_this_tick >= self._max_frames:
                     continue
-                msg = io.bus.recv(0)
-                if msg is None:
+                fr = io.recv()
+                if fr is None:
                     continue
                 got = True
                 io.frames_this_tick += 1
                 if io.frames_this_tick == self._max_frames:
                     io.overflow_ticks += 1
-                self._handle(io, msg)
+                self._handle(io, fr)
             if got:
                 if self._clock() >= deadline:
                     break
@@ -226,9 +228,12 @@ class RobotBus:
                 if not self._poll():
                     break
                 continue
-            remaining = deadline - self._clock()
+            now = self._clock()
+            remaining = deadline - now
             if remaining <= 0:
                 break
+            if now < spin_end:
+                continue
             if self._can_select:
                 select.select(self._filenos, [], [], remaining)
             else:
@@ -239,12 +244,12 @@ class RobotBus:
         for d in self.devices:
             d.end_tick()
 
-    def _handle(self, io: _BusIo, msg: can.Message) -> None:
-        if msg.is_error_frame:
-            io.on_error_frame(msg)
+    def _handle(self, io: _BusIo, fr: tuple[int, bytes, int]) -> None:
+        arb, data, flags = fr
+        if flags & F_ERROR:
+            io.on_error_frame(arb, data)
             return
-        arb = msg.arbitration_id
-        if not arb & p.FEEDBACK_BIT or msg.is_extended_id:
+        if not arb & p.FEEDBACK_BIT or flags & F_EXTENDED:
             io.echoes += 1          # own SYNC / command seen back, or another host's
             return
         entry = io.parts.get(arb)
@@ -254,13 +259,13 @@ class RobotBus:
                 io.unknown += 1
                 return
             try:
-                m.on_status(codec.decode_motor_status(bytes(msg.data)), self.tick_count)
+                m.on_status(codec.decode_motor_status(data), self.tick_count)
             except codec.FrameError:
                 m.decode_errors += 1
             return
         dev, part = entry
         try:
-            value = part.decode(bytes(msg.data))
+            value = part.decode(data)
         except codec.FrameError:
             dev.decode_errors += 1
             return
@@ -310,13 +315,11 @@ class RobotBus:
 
     # ------------------------------------------------------- one-shot frames
     def send_frame(self, io: _BusIo, arbitration_id: int, payload: bytes) -> None:
-        msg = io.message(arbitration_id, len(payload))
-        msg.data[:] = payload
-        self._send(io, msg)
+        self._send(io, arbitration_id, payload)
 
     def clear_faults(self, joints: tuple[str, ...] | None = None) -> None:
         """Send CLEAR_FAULT to ``joints`` (default: all motors)."""
-        for m, io, _ in self._motor_io:
+        for m, io in self._motor_io:
             if joints is None or m.joint in joints:
                 self.send_frame(io, m.clear_id, m.clear_fault_request(self.counter))
                 m.mode_sent_tick = -(1 << 30)   # re-request the wanted mode next write
@@ -332,15 +335,17 @@ class RobotBus:
         for io in self._io:
             self.send_frame(io, p.ESTOP_ID, codec.encode_estop(self.counter))
 
-    def _send(self, io: _BusIo, msg: can.Message) -> None:
+    def _send(self, io: _BusIo, arbitration_id: int, payload: bytes) -> None:
         try:
-            io.bus.send(msg, timeout=self._tx_timeout)
+            io.send(arbitration_id, payload, timeout=self._tx_timeout)
         except can.CanError as exc:
             io.send_errors += 1
             io.last_send_error = str(exc)
 
     # ------------------------------------------------------------ lifetime
     def close(self) -> None:
+        for io in self._io:
+            io.fio.close()
         if self._owns:
             close_buses(self._raw)
 

@@ -105,6 +105,7 @@ class RealtimeSpec:
     gc_slack_us: float = 800.0      # gen-0 collection only with this much slack left
     gc_every_ticks: int = 500
     spin_us: float = 0.0            # busy-wait the last part of the sleep (0 = none)
+    rx_spin_us: float = 0.0         # busy-poll the feedback drain this long (0 = select)
 
 
 @dataclass(frozen=True)
@@ -136,7 +137,7 @@ LIMITS = {
     "realtime.fifo_priority": (0, 99), "realtime.cpu": (-1, 4095),
     "realtime.timerslack_ns": (1, 10_000_000), "realtime.switch_interval_us": (10.0, 100_000.0),
     "realtime.gc_slack_us": (0.0, 100_000.0), "realtime.gc_every_ticks": (1, 10_000_000),
-    "realtime.spin_us": (0.0, 5000.0),
+    "realtime.spin_us": (0.0, 5000.0), "realtime.rx_spin_us": (0.0, 100_000.0),
     "state_machine.stop_cycles": (1, 10000), "state_machine.init_timeout_s": (0.01, 600.0),
     "state_machine.init_fresh_ticks": (1, 10000), "state_machine.clear_grace_ticks": (0, 10000),
     "state_machine.shutdown_timeout_s": (0.0, 60.0),
@@ -811,8 +812,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if a.port_base is not None:
             buses = buses.with_ports(a.port_base)
         deadline = effective_rx_deadline_ms(cfg, buses.host.rx_deadline_ms)
-        buses = dataclasses.replace(buses, host=dataclasses.replace(buses.host,
-                                                                    rx_deadline_ms=deadline))
+        host = dataclasses.replace(buses.host, rx_deadline_ms=deadline)
+        if cfg.loop.clock == "realtime" and cfg.realtime.enabled:
+            host = dataclasses.replace(host, rx_spin_ms=cfg.realtime.rx_spin_us * 1e-3)
+        buses = dataclasses.replace(buses, host=host)
     except (ConfigError, ScriptError, ValueError) as e:
         print(f"hil controller: error: {e}", file=sys.stderr)
         return 2

@@ -42,6 +42,7 @@ from drivers import protocol as p
 from drivers.bus_config import BusConfig, DeviceSpec
 from drivers.errors import ERROR_KINDS, make_error_frame
 from drivers.factory import close_buses, open_buses
+from drivers.frame_io import F_ERROR, F_EXTENDED, Frame, frame_io
 from hil.control.types import JOINT_NAMES, N_JOINTS, JointCommands, JointMode, SensorData
 
 
@@ -131,6 +132,12 @@ class EmulatorConfig:
     control_rate_hz: float = 500.0
     physics_dt_s: float = 0.001     # realtime only: plant step
     sync_gather_ms: float = 50.0    # lockstep: wait this long for a bus's SYNC
+    sync_guard_us: float = 250.0    # realtime: no physics step starts this close before the
+    #                                 expected SYNC (it waits until the SYNC is answered)
+    sync_hold_us: float = 500.0     # realtime: ... nor until this long after it (a SYNC
+    #                                 later than that: physics goes on without it)
+    sync_spin_us: float = 150.0     # realtime: busy-poll from this long before the expected
+    #                                 SYNC (no wake-up latency); 0 = block in select only
     noise: NoiseSpec = NoiseSpec()
     latency: LatencySpec = LatencySpec()
     faults: FaultSpec = FaultSpec()
@@ -155,11 +162,19 @@ class EmulatorStats:
     mode_refused: int = 0
     malformed: int = 0
     late_syncs: int = 0
+    prepared_replies: int = 0        # realtime: SYNCs answered with the prepared frames
     gather_timeouts: int = 0
     send_errors: int = 0
 
 
 # ----------------------------------------------------------------- devices
+_FB_MODE_MASK = int(p.FbStatus.MODE_MASK)
+_FB_FAULT = int(p.FbStatus.FAULT)
+_FB_TIMEOUT = int(p.FbStatus.TIMEOUT)
+_FB_TORQUE_LIMITED = int(p.FbStatus.TORQUE_LIMITED)
+_FB_CMD_STALE = int(p.FbStatus.CMD_STALE)
+
+
 class EmulatedMotor:
     """One motor driver's state machine (mode, watchdog, latched fault)."""
 
@@ -223,16 +238,16 @@ class EmulatedMotor:
             self.status_due = True
 
     def fb_status(self, tau: float) -> int:
-        s = self.mode & p.FbStatus.MODE_MASK
+        s = self.mode & _FB_MODE_MASK              # plain ints: IntFlag ops cost ~1 us each
         if self.fault != p.Fault.NONE:
-            s |= p.FbStatus.FAULT
-        if self.fault == p.Fault.TIMEOUT:
-            s |= p.FbStatus.TIMEOUT
+            s |= _FB_FAULT
+            if self.fault == p.Fault.TIMEOUT:
+                s |= _FB_TIMEOUT
         if abs(tau) >= self.driver.torque_limit_nm:
-            s |= p.FbStatus.TORQUE_LIMITED
+            s |= _FB_TORQUE_LIMITED
         if self.cmd_stale:
-            s |= p.FbStatus.CMD_STALE
-        return int(s)
+            s |= _FB_CMD_STALE
+        return s
 
     def status_frame(self) -> tuple[int, bytes]:
         flags = p.StatusFlags.FAULT_LATCHED if self.fault != p.Fault.NONE else 0
@@ -260,17 +275,27 @@ class EmulatedFt:
         self.tare_pending = False
         self.history: deque = deque(maxlen=64)
 
-    def measure(self, force: np.ndarray, torque: np.ndarray, noise: np.ndarray,
-                saturate: bool) -> np.ndarray:
-        raw = np.concatenate((force, torque)) + self.bias + noise
+    def raw(self, force: np.ndarray, torque: np.ndarray, noise: np.ndarray) -> np.ndarray:
+        return np.concatenate((force, torque)) + self.bias + noise
+
+    def apply(self, raw: np.ndarray, saturate: bool) -> np.ndarray:
+        """The reading of ``raw`` (tare taken now if requested)."""
         self.last_raw = raw
         if self.tare_pending:
             self.offset = raw.copy()
             self.tare_pending = False
+        return self.peek(raw, saturate)
+
+    def peek(self, raw: np.ndarray, saturate: bool) -> np.ndarray:
+        """What ``apply`` returns, without side effects (no tare pending)."""
         out = raw - self.offset
         if saturate:
             out = out + _OVERLOAD_FT
         return out
+
+    def measure(self, force: np.ndarray, torque: np.ndarray, noise: np.ndarray,
+                saturate: bool) -> np.ndarray:
+        return self.apply(self.raw(force, torque, noise), saturate)
 
 
 # ---------------------------------------------------------------- emulator
@@ -288,7 +313,8 @@ class _BusSide:
     last_sync: int | None = None     # counter of the last SYNC
     outbox: list[tuple[int, bytes]] = field(default_factory=list)  # lockstep late reply
     outbox_counter: int | None = None
-    held: can.Message | None = None  # lockstep: next SYNC, waiting for the pending step
+    held: Frame | None = None        # lockstep: next SYNC, waiting for the pending step
+    fio: Any = None                  # drivers.frame_io: the hot-path frame I/O of ``bus``
 
 
 class CanEmulator:
@@ -337,8 +363,10 @@ class CanEmulator:
                 else:
                     has_imu = True
                     self.imu_spec = d
-            self.sides.append(_BusSide(spec.name, self._raw[spec.name], spec.fd, motors, fts,
-                                       has_imu))
+            bus = self._raw[spec.name]
+            self.sides.append(_BusSide(spec.name, bus, spec.fd, motors, fts, has_imu,
+                                       fio=frame_io(bus, spec.interface, spec.channel,
+                                                    spec.port, spec.fd)))
         self._motor_order = [m for s in self.sides for m in s.motors]
         self._stagger = {m.index: k for k, m in enumerate(self._motor_order)}
         for side in self.sides:          # a device hears only its own bus
@@ -350,10 +378,21 @@ class CanEmulator:
             for f in side.fts:
                 side.cmd_ids[p.frame_id(p.Func.FT_TARE, f.spec.node)] = ("tare", f)
         self._imu_history: deque = deque(maxlen=64)
+        # feedback ids by (function, node), computed once (IntEnum arithmetic is slow)
+        self._fid = {(func, d.node): p.frame_id(func, d.node) for d in bus_cfg.devices
+                     for func in (p.Func.MOTOR_FB, p.Func.FT_FORCE, p.Func.FT_TORQUE,
+                                  p.Func.IMU_QUAT, p.Func.IMU_GYRO, p.Func.IMU_ACCEL)}
         self._delayed: list[tuple[int, _BusSide, int, bytes]] = []
         self._pending_counter: int | None = None
         self._pending_since = 0.0
+        self._sync_wall: float | None = None   # realtime: wall time of the latest new SYNC
+        self._prepared: tuple | None = None    # realtime: (counter, sample, frames by bus)
+        self._reply_frames: tuple | None = None   # realtime: (counter, frames) being sent
+        self._prep_refused: int | None = None
         self._check_fault_labels()
+        f = self.cfg.faults
+        self._has_faults = bool(f.drop_fraction > 0.0 or f.silence or f.delay or f.error_frames)
+        self._sigma_ft = np.array([n.force_n] * 3 + [n.torque_nm] * 3)
         self._lockstep = self.cfg.clock == "lockstep"
         self.applied = JointCommands.safe()   # the last commands handed to the plant
 
@@ -396,8 +435,9 @@ class CanEmulator:
                     msg, side.held = side.held, None
                     progress = True
                     self._on_frame(side, msg)
+                recv = side.fio.recv
                 while side.held is None:
-                    msg = side.bus.recv(0)
+                    msg = recv()
                     if msg is None:
                         break
                     progress = True
@@ -411,27 +451,26 @@ class CanEmulator:
             did = did or progress
         return did
 
-    def _ahead(self, side: _BusSide, msg: can.Message) -> bool:
+    def _ahead(self, side: _BusSide, msg: Frame) -> bool:
         """Lock-step: ``msg`` is a SYNC for a later tick on a bus that already has the
         pending SYNC (its queue ran ahead of the other buses')."""
         if (not self._lockstep or self._pending_counter is None
-                or msg.arbitration_id != p.SYNC_ID or msg.is_error_frame
+                or msg[0] != p.SYNC_ID or msg[2] & F_ERROR
                 or side.last_sync != self._pending_counter):
             return False
         try:
-            return codec.decode_sync(bytes(msg.data)).counter != self._pending_counter
+            return codec.decode_sync(msg[1]).counter != self._pending_counter
         except codec.FrameError:
             return False
 
-    def _on_frame(self, side: _BusSide, msg: can.Message) -> None:
-        arb = msg.arbitration_id
-        if msg.is_error_frame or arb & p.FEEDBACK_BIT or msg.is_extended_id:
+    def _on_frame(self, side: _BusSide, msg: Frame) -> None:
+        arb, data, flags = msg
+        if flags & (F_ERROR | F_EXTENDED) or arb & p.FEEDBACK_BIT:
             return                        # own feedback echo / other devices / errors
         if self._ahead(side, msg):
             side.held = msg               # read on once the pending step is done
             return
         self.stats.frames_in += 1
-        data = bytes(msg.data)
         try:
             if arb == p.SYNC_ID:
                 self._on_sync(side, codec.decode_sync(data).counter)
@@ -455,6 +494,8 @@ class CanEmulator:
             self._apply_inbox(side, self._wall())
 
     def _apply_inbox(self, side: _BusSide, now: float) -> None:
+        if side.inbox and (self._prepared is not None or self._reply_frames is not None):
+            self._invalidate()                # a frame of this tick may change
         for kind, payload in side.inbox:
             if kind == "estop":
                 for m in side.motors:       # each driver hears the e-stop on its own bus
@@ -481,8 +522,16 @@ class CanEmulator:
         if not self._lockstep:
             if counter != self._pending_counter:
                 self._pending_counter = counter
+                self._sync_wall = self._wall()
                 self.stats.steps += 1
-                self._sample_all()
+                pr, self._prepared = self._prepared, None
+                if pr is not None and pr[0] == counter:
+                    self._commit(pr[1])            # sampled just before, nothing moved since
+                    self._reply_frames = (counter, pr[2])
+                    self.stats.prepared_replies += 1
+                else:
+                    self._reply_frames = None
+                    self._sample_all()
             self._reply(side, counter)
             return
         if side.outbox_counter == counter:
@@ -529,74 +578,132 @@ class CanEmulator:
     def _sample_all(self) -> None:
         """Sample every device from the plant's true state (noise drawn in a fixed
         order every step, whatever is dropped or silenced)."""
+        self._commit(self._measure(self.stats.steps))
+
+    def _measure(self, step: int) -> tuple:
+        """One sample of every device, not yet in the histories: (motor (q, qd, tau)
+        in ``_motor_order``, [(F/T, raw 6-vector, saturated)], IMU (quat, gyro, accel)).
+        The noise: q, qd, tau (12 each), F/T left, right (6 each), IMU orientation, gyro,
+        accel (3 each), one draw of 57 standard normals -- the same numbers as drawing
+        them one group at a time. Plain floats (what the codec's encoders take)."""
         s = self.plant.sensors(self.plant.time)
         n = self.cfg.noise
-        rng = self._noise
-        step = self.stats.steps
-        q = s.q + rng.normal(0.0, 1.0, N_JOINTS) * n.q_rad
-        qd = s.qd + rng.normal(0.0, 1.0, N_JOINTS) * n.qd_rad_s
-        tau = s.tau + rng.normal(0.0, 1.0, N_JOINTS) * n.tau_nm
-        for m in self._motor_order:
-            i = m.index
-            m.history.append((float(q[i]), float(qd[i]), float(tau[i])))
-        sigma_ft = np.array([n.force_n] * 3 + [n.torque_nm] * 3)
-        for side_name in ("left", "right"):
-            w = s.ft_left if side_name == "left" else s.ft_right
-            noise = rng.normal(0.0, 1.0, 6) * sigma_ft
+        z = self._noise.standard_normal(_NOISE_DRAWS)
+        q = (s.q + z[0:12] * n.q_rad).tolist()
+        qd = (s.qd + z[12:24] * n.qd_rad_s).tolist()
+        tau = (s.tau + z[24:36] * n.tau_nm).tolist()
+        motors = [(q[m.index], qd[m.index], tau[m.index]) for m in self._motor_order]
+        sat_faults = self.cfg.faults.saturate
+        fts = []
+        for k, (side_name, w) in enumerate((("left", s.ft_left), ("right", s.ft_right))):
             ft = self.fts.get(side_name)
             if ft is not None:
-                sat = self._active(self.cfg.faults.saturate, ft.spec.label, step)
-                ft.history.append(ft.measure(np.asarray(w.force), np.asarray(w.torque), noise,
-                                             sat))
-        dtheta = rng.normal(0.0, 1.0, 3) * n.quat_rad
-        gyro = np.asarray(s.imu.gyro) + rng.normal(0.0, 1.0, 3) * n.gyro_rad_s
-        accel = np.asarray(s.imu.accel) + rng.normal(0.0, 1.0, 3) * n.accel_m_s2
+                noise = z[36 + 6 * k:42 + 6 * k] * self._sigma_ft
+                sat = bool(sat_faults) and self._active(sat_faults, ft.spec.label, step)
+                fts.append((ft, ft.raw(np.asarray(w.force), np.asarray(w.torque), noise), sat))
+        dtheta = z[48:51] * n.quat_rad
+        gyro = np.asarray(s.imu.gyro) + z[51:54] * n.gyro_rad_s
+        accel = np.asarray(s.imu.accel) + z[54:57] * n.accel_m_s2
         quat = _quat_mul(np.asarray(s.imu.quat_wxyz, dtype=float),
                          np.array([1.0, *(0.5 * dtheta)]))
         quat /= np.linalg.norm(quat)
-        if self.imu_spec is not None and self._active(self.cfg.faults.saturate, "imu", step):
+        if self.imu_spec is not None and sat_faults and self._active(sat_faults, "imu", step):
             gyro = gyro + 2.0 * codec.VEC3_LIMITS["imu_gyro"][2]
             accel = accel + 2.0 * codec.VEC3_LIMITS["imu_accel"][2]
-        self._imu_history.append((quat, gyro, accel))
+        return motors, fts, (quat.tolist(), gyro.tolist(), accel.tolist())
+
+    def _commit(self, sample: tuple) -> None:
+        motors, fts, imu = sample
+        for m, v in zip(self._motor_order, motors):
+            m.history.append(v)
+        for ft, raw, sat in fts:
+            ft.history.append(ft.apply(raw, sat).tolist())
+        self._imu_history.append(imu)
+
+    def _pending_view(self, sample: tuple) -> dict:
+        """Age-0 values of ``sample`` per device, as ``_commit`` would store them."""
+        motors, fts, imu = sample
+        view: dict = {id(m.history): v for m, v in zip(self._motor_order, motors)}
+        for ft, raw, sat in fts:
+            view[id(ft.history)] = ft.peek(raw, sat).tolist()
+        view[id(self._imu_history)] = imu
+        return view
+
+    # ------------------------------------------------- real time: prepared reply
+    def _prepare(self, counter: int) -> None:
+        """Real time, just before the SYNC with ``counter`` is due: take the sample
+        and encode every bus's feedback now (the plant does not move until that SYNC
+        is answered, see ``run_realtime``), so the reply is only the sends. Anything
+        that could change a frame before the SYNC (a physics step, any command
+        applied) throws it away and the SYNC samples as usual. Not with fault
+        injection or a tare pending (those keep the plain path)."""
+        if self._has_faults or self.cfg.faults.saturate or any(
+                ft.tare_pending for ft in self.fts.values()):
+            self._prep_refused = counter
+            return
+        sample = self._measure(self.stats.steps + 1)
+        view = self._pending_view(sample)
+        frames = {id(side): [(arb, data) for _, arb, data in
+                             self._device_frames(side, counter, view, status=False)]
+                  for side in self.sides}
+        self._prepared = (counter, sample, frames)
+
+    def _invalidate(self) -> None:
+        self._prepared = None
+        self._reply_frames = None
 
     @staticmethod
     def _active(group: tuple[DeviceFault, ...], label: str, step: int) -> bool:
         return any(e.device == label and e.window.active(step) for e in group)
 
     @staticmethod
-    def _aged(history: deque, ticks: int) -> Any:
-        return history[-1 - min(ticks, len(history) - 1)]
+    def _aged(history: deque, ticks: int, pending: dict | None = None) -> Any:
+        """The sample ``ticks`` old; with ``pending`` (``_pending_view``) as if that
+        sample had been committed."""
+        if pending is None:
+            return history[-1 - min(ticks, len(history) - 1)]
+        k = min(ticks, len(history))
+        return pending[id(history)] if k == 0 else history[-k]
 
-    def _device_frames(self, side: _BusSide, counter: int) -> list[tuple[str, int, bytes]]:
+    def _device_frames(self, side: _BusSide, counter: int, pending: dict | None = None,
+                       status: bool = True) -> list[tuple[str, int, bytes]]:
         lat = self.cfg.latency
         out: list[tuple[str, int, bytes]] = []
+        fid = self._fid
+        aged = self._aged
         for m in side.motors:
-            q, qd, tau = self._aged(m.history, lat.motor_ticks)
+            q, qd, tau = aged(m.history, lat.motor_ticks, pending)
             node = m.spec.node
-            out.append((m.spec.label, p.frame_id(p.Func.MOTOR_FB, node),
+            out.append((m.spec.label, fid[p.Func.MOTOR_FB, node],
                         codec.encode_motor_fb(q, qd, tau, m.fb_status(tau), counter)))
         for ft in side.fts:
-            v = self._aged(ft.history, lat.ft_ticks)
+            v = aged(ft.history, lat.ft_ticks, pending)
             node = ft.spec.node
             fs = codec.saturation_bits("ft_force", *v[:3])
             ts = codec.saturation_bits("ft_torque", *v[3:])
-            out.append((ft.spec.label, p.frame_id(p.Func.FT_FORCE, node),
+            out.append((ft.spec.label, fid[p.Func.FT_FORCE, node],
                         codec.encode_ft_force(*v[:3], fs, counter)))
-            out.append((ft.spec.label, p.frame_id(p.Func.FT_TORQUE, node),
+            out.append((ft.spec.label, fid[p.Func.FT_TORQUE, node],
                         codec.encode_ft_torque(*v[3:], ts, counter)))
         if side.has_imu and self.imu_spec is not None:
-            quat, gyro, accel = self._aged(self._imu_history, lat.imu_ticks)
+            quat, gyro, accel = aged(self._imu_history, lat.imu_ticks, pending)
             node = self.imu_spec.node
-            out.append(("imu", p.frame_id(p.Func.IMU_QUAT, node),
+            out.append(("imu", fid[p.Func.IMU_QUAT, node],
                         codec.encode_imu_quat(*quat, counter)))
-            out.append(("imu", p.frame_id(p.Func.IMU_GYRO, node),
+            out.append(("imu", fid[p.Func.IMU_GYRO, node],
                         codec.encode_imu_gyro(*gyro, codec.saturation_bits("imu_gyro", *gyro),
                                               counter)))
-            out.append(("imu", p.frame_id(p.Func.IMU_ACCEL, node),
+            out.append(("imu", fid[p.Func.IMU_ACCEL, node],
                         codec.encode_imu_accel(*accel,
                                                codec.saturation_bits("imu_accel", *accel),
                                                counter)))
-        # status / heartbeat: staggered low rate, plus on every state change
+        if status:
+            out += self._status_frames(side)
+        return out
+
+    def _status_frames(self, side: _BusSide) -> list[tuple[str, int, bytes]]:
+        """Status / heartbeat: staggered low rate, plus on every state change."""
+        out = []
         step = self.stats.steps
         for m in side.motors:
             if m.status_due or (step + self._stagger[m.index]) % self.status_every == 0:
@@ -607,6 +714,20 @@ class CanEmulator:
     def _reply(self, side: _BusSide, counter: int, buffer: bool = False) -> None:
         """Build this bus's frames for ``counter``, apply the fault injection, send
         (or keep them for a SYNC that has not arrived yet on this bus)."""
+        if not self._has_faults:          # the common case: every frame, now
+            prepared = self._reply_frames
+            if prepared is not None and not buffer and prepared[0] == counter:
+                for arb, data in prepared[1][id(side)]:
+                    self._send(side, arb, data)
+                for _, arb, data in self._status_frames(side):
+                    self._send(side, arb, data)
+                return
+            if buffer:
+                side.outbox = [(arb, data) for _, arb, data in self._device_frames(side, counter)]
+            else:
+                for _, arb, data in self._device_frames(side, counter):
+                    self._send(side, arb, data)
+            return
         step = self.stats.steps
         f = self.cfg.faults
         frames: list[tuple[int, bytes]] = []
@@ -647,11 +768,8 @@ class CanEmulator:
         side.outbox = []
 
     def _send(self, side: _BusSide, arb: int, data: bytes, error: bool = False) -> None:
-        msg = can.Message(arbitration_id=arb, is_extended_id=False, data=data,
-                          is_error_frame=error, is_fd=side.fd and not error,
-                          bitrate_switch=side.fd and not error)
         try:
-            side.bus.send(msg, timeout=0.01)
+            side.fio.send(arb, data, error, 0.01)
         except can.CanError:
             self.stats.send_errors += 1
             return
@@ -664,11 +782,8 @@ class CanEmulator:
     def _wait(self, timeout: float) -> None:
         filenos = []
         for s in self.sides:
-            try:
-                fd = s.bus.fileno()
-            except (NotImplementedError, AttributeError, OSError, ValueError):
-                fd = -1
-            if not isinstance(fd, int) or fd < 0:
+            fd = s.fio.fileno
+            if fd is None:
                 filenos = []
                 break
             filenos.append(fd)
@@ -694,17 +809,43 @@ class CanEmulator:
 
     def run_realtime(self, should_stop: Callable[[], bool], duration_s: float = 0.0) -> None:
         """Free-running physics paced by the wall clock; devices sample on SYNC and
-        commands take effect on receipt."""
+        commands take effect on receipt.
+
+        The host sends SYNC at a fixed rate, so the next one is expected one control
+        period after the last: a physics step (35..300 us of MuJoCo) due within
+        ``sync_guard_us`` before that waits until the SYNC is answered (or
+        ``sync_hold_us`` after the expected time, if it does not come), so a SYNC never
+        waits for a step in progress; from ``sync_spin_us`` before it the loop polls
+        the sockets instead of sleeping in ``select`` (a wake-up from ``select`` costs
+        ~100 us on this VM). The deferred step runs right after the reply and the
+        plant's time catches up with the wall clock (``target``), so physics keeps
+        the wall-clock pace: a step is at most ``sync_guard_us + sync_hold_us`` late,
+        never lost."""
         dt = self.cfg.physics_dt_s
-        t0 = self._wall()
+        period = self.cfg.period_s
+        guard = self.cfg.sync_guard_us * 1e-6
+        hold = self.cfg.sync_hold_us * 1e-6
+        spin = self.cfg.sync_spin_us * 1e-6
+        wall = self._wall
+        t0 = wall()
         sim0 = self.plant.time
         next_t = t0
         while not should_stop():
-            now = self._wall()
+            now = wall()
             if duration_s and now - t0 >= duration_s:
                 return
             self.poll()
+            now = wall()
+            expect = None if self._sync_wall is None else self._sync_wall + period
+            soon = expect is not None and expect - guard <= now <= expect + hold
+            if soon:
+                self._prepare_if_needed()
             if now >= next_t:
+                if soon:
+                    if spin <= 0.0:          # the SYNC first; the step right after it
+                        self._wait(expect + hold - now)
+                    continue
+                self._invalidate()           # the plant moves: a prepared sample is old
                 self.plant.set_commands(self._effective_commands(now))
                 target = sim0 + (now - t0)
                 while self.plant.time + 0.5 * dt <= target:
@@ -712,11 +853,29 @@ class CanEmulator:
                 next_t += dt
                 if next_t < now - 10 * dt:   # fell behind: resynchronise, don't spiral
                     next_t = now + dt
-            self._wait(next_t - self._wall())
+                if expect is not None and next_t >= expect - guard:
+                    self._prepare_if_needed()    # the last step before the SYNC
+                continue
+            if expect is not None and spin > 0.0 and expect - spin <= now <= expect + hold:
+                continue                     # spin: the SYNC is due any moment
+            wake = next_t
+            if expect is not None and spin > 0.0 and now < expect - spin:
+                wake = min(wake, expect - spin)
+            self._wait(wake - wall())
+
+    def _prepare_if_needed(self) -> None:
+        c = ((self._pending_counter or 0) + 1) & 0xFF
+        if (self._prepared is None or self._prepared[0] != c) and self._prep_refused != c:
+            self._prepare(c)
 
     def close(self) -> None:
+        for s in self.sides:
+            s.fio.close()
         if self._owns:
             close_buses(self._raw)
+
+
+_NOISE_DRAWS = 3 * N_JOINTS + 2 * 6 + 3 * 3
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:

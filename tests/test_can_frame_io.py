@@ -1,0 +1,153 @@
+"""``drivers.frame_io``: the hot-path frame I/O sends exactly python-can's bytes.
+
+The udp_multicast datagram of every frame the protocol sends (each id, length and
+flag combination used by the drivers and the fake robot, plus error frames and CAN
+FD) equals python-can's own ``pack_message`` for random data, and a cross-process-
+free round trip inside a private network namespace shows both directions (our send
+-> python-can's recv, python-can's send -> our recv) and a foreign datagram counted,
+not raised."""
+from __future__ import annotations
+
+import json
+import random
+import sys
+import textwrap
+
+import can
+import pytest
+from can.interfaces.udp_multicast.utils import pack_message
+
+from drivers import codec
+from drivers import protocol as p
+from drivers.errors import ERROR_KINDS, make_error_frame
+from drivers.frame_io import F_ERROR, F_EXTENDED, F_FD, PythonCanIO, _template, message_frame
+from tests.test_can_netns import ROOT, _netns_available, _run_in_netns
+
+
+def _protocol_frames() -> list[tuple[int, int, bool]]:
+    """(id, dlc, error) of every frame kind on the wire."""
+    out = {(p.SYNC_ID, 1, False), (p.ESTOP_ID, 2, False)}
+    for j, node in p.MOTOR_NODES.items():
+        for func, dlc in ((p.Func.MOTOR_CMD, 8), (p.Func.MOTOR_MODE, 2),
+                          (p.Func.CLEAR_FAULT, 2), (p.Func.MOTOR_FB, 8),
+                          (p.Func.MOTOR_STATUS, 7)):
+            out.add((p.frame_id(func, node), dlc, False))
+    for node in p.FT_NODES.values():
+        for func, dlc in ((p.Func.FT_FORCE, 8), (p.Func.FT_TORQUE, 8), (p.Func.FT_TARE, 2)):
+            out.add((p.frame_id(func, node), dlc, False))
+    for node in p.IMU_NODES.values():
+        for func in (p.Func.IMU_QUAT, p.Func.IMU_GYRO, p.Func.IMU_ACCEL):
+            out.add((p.frame_id(func, node), 8, False))
+    for kind in ERROR_KINDS:
+        arb, data = make_error_frame(kind)
+        out.add((arb, len(data), True))
+    return sorted(out)
+
+
+@pytest.mark.parametrize("fd", [False, True])
+def test_template_bytes_equal_python_can_pack_message(fd):
+    rng = random.Random(7)
+    frames = _protocol_frames()
+    assert len(frames) > 60
+    for arb, dlc, error in frames:
+        if fd and error:
+            continue
+        t = _template(arb, dlc, error, fd)
+        assert t is not None, (arb, dlc, error)
+        for _ in range(5):
+            data = bytes(rng.randrange(256) for _ in range(dlc))
+            ref = pack_message(can.Message(arbitration_id=arb, is_extended_id=False, data=data,
+                                           is_error_frame=error, is_fd=fd, bitrate_switch=fd))
+            assert t.head + data + t.tail == ref, (hex(arb), dlc, error)
+    # a CAN FD frame longer than 8 bytes has the same shape
+    t = _template(0x401, 64, False, True)
+    data = bytes(range(64))
+    assert t.head + data + t.tail == pack_message(can.Message(
+        arbitration_id=0x401, is_extended_id=False, data=data, is_fd=True, bitrate_switch=True))
+
+
+def test_python_can_io_on_virtual_bus_round_trip():
+    ch = f"fio-{random.randrange(1 << 30)}"
+    a = can.Bus(interface="virtual", channel=ch, ignore_config=True)
+    b = can.Bus(interface="virtual", channel=ch, ignore_config=True)
+    try:
+        fa, fb = PythonCanIO(a), PythonCanIO(b)
+        assert fb.recv() is None
+        fa.send(p.SYNC_ID, codec.encode_sync(7))
+        fa.send(p.SYNC_ID, codec.encode_sync(8))      # the reused message is not aliased
+        assert fb.recv() == (p.SYNC_ID, b"\x07", 0)
+        assert fb.recv() == (p.SYNC_ID, b"\x08", 0)
+        arb, data = make_error_frame("bus_off")
+        fa.send(arb, data, error=True)
+        got = fb.recv()
+        assert got[0] == arb and got[1] == data and got[2] & F_ERROR
+        assert message_frame(can.Message(arbitration_id=5, is_extended_id=True,
+                                         data=b"\x01", is_fd=True))[2] == F_EXTENDED | F_FD
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+ROUND_TRIP = textwrap.dedent(r'''
+    import json, socket, time
+    import can
+    from drivers.bus_config import load_bus_config
+    from drivers.factory import open_buses, close_buses
+    from drivers.frame_io import UdpMulticastIO, frame_io, F_ERROR
+    from drivers.errors import make_error_frame
+    cfg = load_bus_config(sys_argv_buses).with_ports(47100)
+    spec = cfg.buses[0]
+    a, b = open_buses(cfg), open_buses(cfg)
+    fa = frame_io(a[spec.name], spec.interface, spec.channel, spec.port, spec.fd)
+    fb = frame_io(b[spec.name], spec.interface, spec.channel, spec.port, spec.fd)
+    out = {"kind": type(fa).__name__}
+    def wait(fn):
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end:
+            r = fn()
+            if r is not None:
+                return r
+            time.sleep(0.001)
+    fa.send(0x401, bytes(range(8)))
+    m = wait(lambda: b[spec.name].recv(0))          # python-can's own receive
+    out["pc_recv"] = [m.arbitration_id, list(m.data), m.is_extended_id, m.is_error_frame]
+    own = wait(fa.recv)                               # udp echoes a bus's own frames
+    out["own_echo"] = [own[0], list(own[1]), own[2]]
+    b[spec.name].send(can.Message(arbitration_id=0x012, is_extended_id=False, data=b"\x05\x06"))
+    r = wait(fa.recv)
+    out["fio_recv"] = [r[0], list(r[1]), r[2]]
+    wait(fb.recv)
+    arb, data = make_error_frame("error_passive")
+    fa.send(arb, data, error=True)
+    r = wait(fb.recv)
+    out["error"] = [r[0], list(r[1]), bool(r[2] & F_ERROR)]
+    wait(fa.recv)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
+    s.sendto(b"not msgpack \xc1", (spec.channel, spec.port))
+    fa.send(0x402, b"\x01")
+    r = wait(fb.recv)
+    out["after_garbage"] = [r[0], list(r[1])]
+    out["malformed"] = fb.malformed
+    fa.close(); fb.close()
+    close_buses(a); close_buses(b)
+    print(json.dumps(out))
+''')
+
+
+def test_udp_multicast_io_round_trip_in_private_netns(tmp_path):
+    reason = _netns_available()
+    if reason:
+        pytest.skip(reason)
+    script = tmp_path / "rt.py"
+    script.write_text(f"sys_argv_buses = {str(ROOT / 'config' / 'buses.toml')!r}\n" + ROUND_TRIP)
+    r = _run_in_netns([sys.executable, str(script)], timeout=60)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert res["kind"] == "UdpMulticastIO"
+    assert res["pc_recv"] == [0x401, list(range(8)), False, False]
+    assert res["own_echo"] == [0x401, list(range(8)), 0]
+    assert res["fio_recv"] == [0x012, [5, 6], 0]
+    arb, data = make_error_frame("error_passive")
+    assert res["error"] == [arb, list(data), True]
+    assert res["after_garbage"] == [0x402, [1]] and res["malformed"] == 1

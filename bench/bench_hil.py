@@ -201,6 +201,67 @@ def write_configs(rate: float, work: Path, url: str) -> tuple[Path, Path]:
 
 
 # ====================================================================== machine load
+def _steal_now() -> list[float]:
+    """Per-CPU steal time in s (/proc/stat: the VM's vCPU runnable but not run by the
+    host -- it stopped the whole machine, our real-time threads included)."""
+    out = []
+    with open("/proc/stat") as fh:
+        for ln in fh:
+            f = ln.split()
+            if f[0].startswith("cpu") and f[0] != "cpu":
+                out.append(int(f[8]) / os.sysconf("SC_CLK_TCK") if len(f) > 8 else 0.0)
+    return out
+
+
+class StealSampler:
+    """Per-CPU steal time sampled every ``every_s`` (a thread of this process, normal
+    priority): with the controller's overrun times it tells which overruns fell in a
+    time the host did not run the VM. /proc/stat counts in 10 ms units, so a stall
+    shows as a step of 10 ms at most 10 ms off: an overrun within ``window_s`` of a
+    step counts as during a stall."""
+
+    def __init__(self, every_s: float = 0.005):
+        import threading
+        self.every_s = every_s
+        self.samples: list[tuple[int, float]] = []   # (monotonic ns, total steal s)
+        self._stop = threading.Event()
+        self._th = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.samples.append((time.monotonic_ns(), sum(_steal_now())))
+            self._stop.wait(self.every_s)
+
+    def start(self) -> "StealSampler":
+        self._th.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._th.join(2.0)
+
+    def steps(self) -> list[int]:
+        """Times (ns) at which the steal counter went up."""
+        s = self.samples
+        return [t for (t, v), (_, u) in zip(s[1:], s[:-1]) if v > u]
+
+    def during_steal(self, times_ns: list[int], window_s: float = 0.015) -> int:
+        import bisect
+        steps = self.steps()
+        w = int(window_s * 1e9)
+        n = 0
+        for t in times_ns:
+            i = bisect.bisect_left(steps, t - w)
+            if i < len(steps) and steps[i] <= t + w:
+                n += 1
+        return n
+
+
+def _loadavg() -> str:
+    with open("/proc/loadavg") as fh:
+        return " ".join(fh.read().split()[:3])
+
+
 def _cpu_now() -> tuple[float, float]:
     """(CPU-seconds the whole machine has been busy, CPU-seconds of this process and
     its waited-for children): their difference over a run is what others used."""
@@ -234,6 +295,9 @@ def run_once(rate: float, duration: float, work: Path, log: Path | None, quiet: 
     out: dict = {"rate_hz": rate, "duration_s": duration}
     t0 = time.monotonic()
     busy0, ours0 = _cpu_now()
+    steal0 = _steal_now()
+    sampler = StealSampler().start()
+    out["loadavg_start"] = _loadavg()
     try:
         if log is not None:
             log.unlink(missing_ok=True)
@@ -271,7 +335,10 @@ def run_once(rate: float, duration: float, work: Path, log: Path | None, quiet: 
             (work / f"{c.name}.out").write_text("\n".join(c.lines + ["--- stderr"] + c.err) + "\n")
         if logger is not None:
             logger.stop()
+        sampler.stop()
     busy1, ours1 = _cpu_now()
+    out["loadavg_end"] = _loadavg()
+    out["steal_ms_per_cpu"] = [round(1e3 * (b - a)) for a, b in zip(steal0, _steal_now())]
     wall = time.monotonic() - t0
     out["cpu_ours"] = round((ours1 - ours0) / wall, 2)
     out["cpu_others"] = round(max(0.0, (busy1 - busy0) - (ours1 - ours0)) / wall, 2)
@@ -283,6 +350,10 @@ def run_once(rate: float, duration: float, work: Path, log: Path | None, quiet: 
         "ticks": lp["ticks"], "busy_us": lp["busy_us"], "compute_us": lp["compute_us"],
         "lateness_us": lp["lateness_us"], "overruns": lp["overruns"],
         "overrun_pct": lp["overrun_pct"], "skipped_periods": lp["skipped_periods"],
+        "late_wakeups": lp.get("late_wakeups", 0),
+        "overruns_after_late_wakeup": lp.get("overruns_after_late_wakeup", 0),
+        "overruns_during_steal": sampler.during_steal(lp.get("overrun_at_ns", [])),
+        "overrun_times_kept": len(lp.get("overrun_at_ns", [])),
         "gc_runs": lp["gc_runs"], "slowest_ticks": lp["slowest_ticks"][:3],
         "final_state": summ["state"], "faults": summ["faults"],
         "fault_reason": summ["fault_reason"], "steps_completed": summ["steps_completed"],
@@ -291,7 +362,10 @@ def run_once(rate: float, duration: float, work: Path, log: Path | None, quiet: 
         "sim_steps": stats.get("steps", 0),
         "frames_host_to_robot_per_tick": round(stats.get("frames_in", 0) / steps, 2),
         "frames_robot_to_host_per_tick": round(stats.get("frames_sent", 0) / steps, 2),
-        "sim_late_syncs": stats.get("late_syncs", 0), "wall_s": round(time.monotonic() - t0, 1)})
+        "sim_late_syncs": stats.get("late_syncs", 0),
+        "sim_prepared_replies_pct": round(100.0 * stats.get("prepared_replies", 0) / steps, 1),
+        "sim_physics_skipped_s": round(stats.get("physics_skipped_s", 0.0), 3),
+        "wall_s": round(time.monotonic() - t0, 1)})
     out["sustained"] = bool(out["overrun_pct"] <= MAX_OVERRUN_PCT and out["faults"] == 0
                             and out["walked"])
     return out
@@ -315,6 +389,11 @@ def describe(r: dict) -> list[str]:
         f"    lateness                 p50 {lt['p50']:7.0f}  p99 {lt['p99']:7.0f}  max {lt['max']:8.0f} us",
         f"    overruns {r['overruns']} ({r['overrun_pct']:.4f} %), periods skipped "
         f"{r['skipped_periods']}, gc runs {r['gc_runs']}",
+        f"    of the overruns: {r['overruns_after_late_wakeup']} in ticks that slept and woke more "
+        f"than 500 us late ({r['late_wakeups']} such wake-ups: the loop thread, SCHED_FIFO on its "
+        f"own CPU, was not run); {r['overruns_during_steal']} of the first "
+        f"{r['overrun_times_kept']} within 15 ms of a rise of the VM's steal time (the host did "
+        f"not run it: {'/'.join(str(x) for x in r['steal_ms_per_cpu'])} ms per CPU in the run)",
         f"    CAN frames per tick (received by the fake robot / sent by it, per SYNC step): "
         f"{r['frames_host_to_robot_per_tick']:.2f} host->robot + "
         f"{r['frames_robot_to_host_per_tick']:.2f} robot->host = {fpt:.2f} on 6 buses "
@@ -325,8 +404,11 @@ def describe(r: dict) -> list[str]:
            "loop sent the safe state (no core compute)" if r["fault_reason"] else ""),
         f"    sustained (<= {MAX_OVERRUN_PCT} % overruns, no fault): "
         f"{'YES' if r['sustained'] else 'NO'}",
+        f"    fake robot: {r['sim_prepared_replies_pct']:.1f} % of the SYNCs answered with the "
+        f"prepared reply, physics not simulated after stalls {r['sim_physics_skipped_s']:.3f} s",
         f"    machine: this benchmark's processes used {r['cpu_ours']:.2f} CPUs, everything else "
-        f"(other processes, interrupts) {r['cpu_others']:.2f} of {os.cpu_count()}",
+        f"(other processes, interrupts) {r['cpu_others']:.2f} of {os.cpu_count()}; load average "
+        f"{r['loadavg_start']} at the start, {r['loadavg_end']} at the end",
     ]
 
 

@@ -18,6 +18,16 @@ and the emulator only need those three things, and a tuple costs nothing to buil
   (python-can's ``recv(0)`` costs ~6 us per frame here, this ~1.7 us; ``send`` ~4.4 us
   against ~1.8 us). A datagram that does not unpack to a CAN frame is counted in
   ``malformed`` and skipped (python-can would raise from ``recv``).
+  *Echo filter* (``drop_own``): udp_multicast delivers every frame to every member of
+  the group, the sender included, so each side would read back all it sent (18
+  frames per tick on the host, 19 on the fake robot). A classic-BPF socket filter
+  (``SO_ATTACH_FILTER``) drops, in the kernel, the frames of the socket's own
+  direction -- standard, non-error frames with an id in the command range (host) or
+  the feedback range (device, ``protocol.FEEDBACK_BIT``) -- as SocketCAN does with
+  ``receive_own_messages`` off and an id filter. It reads python-can's msgpack layout
+  (map of 11, ``timestamp`` float, ``arbitration_id``, ...); any datagram that does
+  not have exactly that layout is passed up, and the callers' own id checks stay,
+  so a changed layout only costs the saving, never a frame.
 - ``PythonCanIO`` for everything else (``socketcan`` on the robot, ``virtual`` in the
   tests): python-can's ``send`` / ``recv(0)``, one reused ``can.Message`` per
   (id, length) for sending (python-can copies or serialises it before ``send``
@@ -43,6 +53,92 @@ Frame = tuple[int, bytes, int]
 _DONTWAIT = socket.MSG_DONTWAIT
 
 
+# ------------------------------------------------------------- echo filter
+_BPF_LD_B_ABS, _BPF_LD_W_ABS, _BPF_LD_B_IND = 0x30, 0x20, 0x50
+_BPF_LDX_IMM, _BPF_JEQ, _BPF_JGE, _BPF_RET = 0x01, 0x15, 0x35, 0x06
+_SO_ATTACH_FILTER = 26
+_UDP = 8                      # socket filters on UDP see the UDP header first
+# payload offsets of python-can's msgpack encoding of a frame (pack_message)
+_ID_TYPE = 35                 # after 0x8b, "timestamp" + float64, "arbitration_id"
+_EXT_BOOL = 51                # with a 1-byte id; +1 for 0xcc, +2 for 0xcd ids
+_ERR_BOOL = 84
+ACCEPT, DROP = 0xFFFFFFFF, 0
+
+
+def echo_filter_program(drop_own: str, feedback_bit: int = 0x400) -> list[tuple[int, int, int, int]]:
+    """Classic BPF (code, jt, jf, k) that drops the standard, non-error frames of the
+    socket's own direction: ``"host"`` drops ids without ``feedback_bit`` (the host's
+    SYNC / commands seen back), ``"device"`` drops ids with it (the devices'
+    feedback seen back). Everything else, and any datagram not in python-can's
+    layout, is accepted."""
+    if drop_own not in ("host", "device"):
+        raise ValueError(f"drop_own must be 'host' or 'device', got {drop_own!r}")
+    hi = feedback_bit >> 8            # the id's high byte in a 0xcd (uint16) encoding
+    if feedback_bit & 0xFF or not 1 <= hi <= 0x7F:
+        raise ValueError("feedback_bit must be a bit of the id's high byte")
+    prog: list[tuple[int, int, int, int]] = []
+    labels: dict[str, int] = {}
+    fix: list[tuple[int, str, str]] = []      # (index, jt label, jf label)
+
+    def op(code: int, k: int, jt: str = "", jf: str = "") -> None:
+        if jt or jf:
+            fix.append((len(prog), jt, jf))
+        prog.append((code, 0, 0, k))
+
+    def label(name: str) -> None:
+        labels[name] = len(prog)
+
+    # python-can's layout: 0x8b, 0xa9 "tim...", 0xcb float64, 0xae "arb..."
+    op(_BPF_LD_B_ABS, _UDP + 0)
+    op(_BPF_JEQ, 0x8B, "", "accept")
+    op(_BPF_LD_W_ABS, _UDP + 1)
+    op(_BPF_JEQ, 0xA974696D, "", "accept")
+    op(_BPF_LD_B_ABS, _UDP + 11)
+    op(_BPF_JEQ, 0xCB, "", "accept")
+    op(_BPF_LD_W_ABS, _UDP + 20)
+    op(_BPF_JEQ, 0xAE617262, "", "accept")
+    op(_BPF_LD_B_ABS, _UDP + _ID_TYPE)
+    if drop_own == "host":           # ids below feedback_bit: fixint, 0xcc, 0xcd < hi
+        op(_BPF_JGE, 0x80, "", "x0")
+        op(_BPF_JEQ, 0xCC, "x1", "")
+        op(_BPF_JEQ, 0xCD, "", "accept")
+        op(_BPF_LD_B_ABS, _UDP + _ID_TYPE + 1)
+        op(_BPF_JGE, hi, "accept", "x2")
+    else:                            # ids with feedback_bit: 0xcd, high byte hi..0x7f
+        op(_BPF_JEQ, 0xCD, "", "accept")
+        op(_BPF_LD_B_ABS, _UDP + _ID_TYPE + 1)
+        op(_BPF_JGE, hi, "", "accept")
+        op(_BPF_JGE, 0x08, "accept", "x2")   # >= 0x800: not an 11-bit id
+    for n in (0, 1, 2):
+        label(f"x{n}")
+        op(_BPF_LDX_IMM, n)
+        op(_BPF_JEQ, 0, "check", "check") if n < 2 else None
+    label("check")
+    op(_BPF_LD_B_IND, _UDP + _EXT_BOOL)
+    op(_BPF_JEQ, 0xC2, "", "accept")          # is_extended_id: False
+    op(_BPF_LD_B_IND, _UDP + _ERR_BOOL)
+    op(_BPF_JEQ, 0xC2, "", "accept")          # is_error_frame: False
+    op(_BPF_RET, DROP)
+    label("accept")
+    op(_BPF_RET, ACCEPT)
+    for i, jt, jf in fix:
+        code, _, _, k = prog[i]
+        t = labels[jt] - i - 1 if jt else 0
+        f = labels[jf] - i - 1 if jf else 0
+        prog[i] = (code, t, f, k)
+    return prog
+
+
+def attach_echo_filter(sock: socket.socket, drop_own: str) -> None:
+    """Attach ``echo_filter_program(drop_own)`` to ``sock`` (the kernel copies it)."""
+    import ctypes
+    import struct
+    prog = echo_filter_program(drop_own)
+    buf = ctypes.create_string_buffer(b"".join(struct.pack("HBBI", *ins) for ins in prog))
+    fprog = struct.pack("HP", len(prog), ctypes.addressof(buf))
+    sock.setsockopt(socket.SOL_SOCKET, _SO_ATTACH_FILTER, fprog)
+
+
 def _flags(error: bool, extended: bool, remote: bool, fd: bool) -> int:
     return (F_ERROR if error else 0) | (F_EXTENDED if extended else 0) | \
         (F_REMOTE if remote else 0) | (F_FD if fd else 0)
@@ -58,6 +154,7 @@ class PythonCanIO:
     """Frame I/O through python-can's own ``send`` / ``recv(0)`` (any interface)."""
 
     kind = "python-can"
+    kernel_filter = False
 
     def __init__(self, bus: can.BusABC, fd: bool = False):
         self.bus = bus
@@ -127,11 +224,13 @@ class UdpMulticastIO:
 
     kind = "udp_multicast"
 
-    def __init__(self, bus: can.BusABC, group: str, port: int, fd: bool = False):
+    def __init__(self, bus: can.BusABC, group: str, port: int, fd: bool = False,
+                 drop_own: str | None = None):
         import msgpack
         self.bus = bus
         self.fd = fd
         self.malformed = 0
+        self.kernel_filter = False
         fileno = bus.fileno()
         if not isinstance(fileno, int) or fileno < 0:
             raise ValueError("udp_multicast bus without a socket")
@@ -141,9 +240,17 @@ class UdpMulticastIO:
         # description is python-can's business)
         self._sock = socket.socket(family, socket.SOCK_DGRAM, fileno=os.dup(fileno))
         self.fileno = self._sock.fileno()
+        if drop_own is not None:
+            try:
+                attach_echo_filter(self._sock, drop_own)
+                self.kernel_filter = True
+            except OSError:
+                pass                # no socket filters here: the callers' id checks do it
         self._dest: Any = (group, port)
         self._unpack = msgpack.unpackb
         self._templates: dict[tuple[int, int, bool], _Template | None] = {}
+        self._heads: list[tuple[int, dict[bytes, tuple]]] = []   # by head length
+        self._known: set[tuple] = set()
         self._sendto = self._sock.sendto
         self._recv = self._sock.recv
 
@@ -174,16 +281,49 @@ class UdpMulticastIO:
                 raw = self._recv(4096, _DONTWAIT)
             except (BlockingIOError, InterruptedError):
                 return None
+            # fast path: a datagram seen before in every byte but its data (the head
+            # and tail python-can's pack_message gives that id, length and flags)
+            for n, heads in self._heads:
+                e = heads.get(raw[:n])
+                if e is not None:
+                    arb, dlc, flags, tail = e
+                    if raw[n + dlc:] == tail:
+                        return (arb, raw[n:n + dlc], flags)
             try:
                 d = self._unpack(raw, raw=False)
                 data = d["data"]
                 if not isinstance(data, bytes):
                     data = bytes(data)
-                return (int(d["arbitration_id"]), data,
-                        _flags(d.get("is_error_frame", False), d.get("is_extended_id", True),
-                               d.get("is_remote_frame", False), d.get("is_fd", False)))
+                fr = (int(d["arbitration_id"]), data,
+                      _flags(d.get("is_error_frame", False), d.get("is_extended_id", True),
+                             d.get("is_remote_frame", False), d.get("is_fd", False)))
             except Exception:  # noqa: BLE001 - a foreign datagram on our port: skip it
                 self.malformed += 1
+                continue
+            self._learn(raw, fr)
+            return fr
+
+    def _learn(self, raw: bytes, fr: Frame) -> None:
+        """Remember ``raw``'s head and tail if it is exactly python-can's encoding of
+        ``fr`` (standard id, timestamp 0.0: what the drivers and the fake robot send),
+        so the next such datagram is recognised by its bytes."""
+        arb, data, flags = fr
+        if flags & (F_EXTENDED | F_REMOTE) or len(self._known) >= 256:
+            return
+        error = bool(flags & F_ERROR)
+        key = (arb, len(data), error, bool(flags & F_FD))
+        if key in self._known:
+            return
+        self._known.add(key)
+        t = _template(arb, len(data), error, bool(flags & F_FD))
+        if t is None or t.head + data + t.tail != raw:
+            return
+        n = len(t.head)
+        for m, heads in self._heads:
+            if m == n:
+                heads[t.head] = (arb, len(data), flags, t.tail)
+                return
+        self._heads.append((n, {t.head: (arb, len(data), flags, t.tail)}))
 
     def close(self) -> None:
         try:
@@ -193,13 +333,14 @@ class UdpMulticastIO:
 
 
 def frame_io(bus: can.BusABC, interface: str, channel: str = "", port: int | None = None,
-             fd: bool = False) -> PythonCanIO | UdpMulticastIO:
-    """The frame I/O for ``bus`` (opened by ``drivers.factory`` from a ``BusSpec``)."""
+             fd: bool = False, drop_own: str | None = None) -> PythonCanIO | UdpMulticastIO:
+    """The frame I/O for ``bus`` (opened by ``drivers.factory`` from a ``BusSpec``);
+    ``drop_own`` ("host" / "device"): the udp_multicast echo filter (module docstring)."""
     if interface == "udp_multicast" and port is not None:
         try:
             from can.interfaces.udp_multicast import UdpMulticastBus
         except ImportError:  # pragma: no cover - python-can without udp_multicast
             UdpMulticastBus = None
         if UdpMulticastBus is not None and isinstance(bus, UdpMulticastBus):
-            return UdpMulticastIO(bus, channel, port, fd)
+            return UdpMulticastIO(bus, channel, port, fd, drop_own)
     return PythonCanIO(bus, fd)

@@ -54,6 +54,8 @@ class BusStats:
     last_send_error: str | None
     incomplete_ticks: int        # ticks that ended with frames missing on this bus
     overflow_ticks: int          # ticks that hit max_frames_per_tick
+    kernel_filter: bool = False  # own frames dropped by a socket filter in the kernel
+    #                              (udp_multicast): they never reach echoes_ignored
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,8 @@ commands of tick k at the end of tick k, before SYNC k+1 (one period less of
 latency; DESIGN.md's order).
 
 Ignored and counted: the bus's own frames seen back (udp_multicast echoes all
-frames; every command id has bit 10 clear), feedback with an old counter (late or
+frames; every command id has bit 10 clear; on udp_multicast a socket filter drops
+them in the kernel already, ``drivers.frame_io``), feedback with an old counter (late or
 delayed frames: ``stale_frames``), a second frame of one part in a tick
 (``duplicate_frames``), malformed frames (``decode_errors``). Error frames are
 decoded and surfaced per bus. Freshness, age and missed ticks are per device;
@@ -54,7 +55,8 @@ class _BusIo:
         self.fd = spec.fd
         # hot-path frame I/O: python-can's socket directly on udp_multicast (same
         # bytes on the wire), python-can's send / recv(0) otherwise
-        self.fio = frame_io(bus, spec.interface, spec.channel, spec.port, spec.fd)
+        self.fio = frame_io(bus, spec.interface, spec.channel, spec.port, spec.fd,
+                            drop_own="host")
         self.send = self.fio.send
         self.recv = self.fio.recv
         self.devices = devices
@@ -93,7 +95,8 @@ class _BusIo:
         return BusStats(self.name, self.state, self.error_frames, self.warning_frames,
                         self.passive_frames, self.bus_off_frames, self.last_error,
                         self.echoes, self.unknown + self.fio.malformed, self.send_errors,
-                        self.last_send_error, self.incomplete_ticks, self.overflow_ticks)
+                        self.last_send_error, self.incomplete_ticks, self.overflow_ticks,
+                        self.fio.kernel_filter)
 
 
 class RobotBus:
@@ -132,6 +135,13 @@ class RobotBus:
         self.imu: Imu | None = next((d for d in self.devices if isinstance(d, Imu)), None)
         self._filenos = [io.fileno for io in self._io]
         self._can_select = all(f is not None for f in self._filenos)
+        self._poller = None
+        self._io_by_fd: dict[int, _BusIo] = {}
+        if self._can_select and poll is None:
+            self._poller = select.poll()
+            for io in self._io:
+                self._poller.register(io.fileno, select.POLLIN)
+                self._io_by_fd[io.fileno] = io
         # In-process (``poll``) the device side says when it is idle, which ends the
         # drain; a wall-clock deadline there would make lock-step runs depend on the
         # machine's load (a stall mid-drain = frames left for the next tick). It stays
@@ -207,7 +217,10 @@ class RobotBus:
         deadline = start + self._deadline_s
         spin_end = start + self._spin_s
         ios = self._io
-        while self._pending > 0:
+        if self._poller is not None:
+            self._drain_ready(deadline, spin_end)
+            ios = ()                      # done
+        while self._pending > 0 and ios:
             got = False
             for io in ios:
                 if io.frames_this_tick >= self._max_frames:
@@ -238,11 +251,44 @@ class RobotBus:
                 select.select(self._filenos, [], [], remaining)
             else:
                 time.sleep(0)   # virtual bus: no fd to wait on; yield the GIL
-        for io in ios:
+        for io in self._io:
             if io.missing > 0:
                 io.incomplete_ticks += 1
         for d in self.devices:
             d.end_tick()
+
+    def _drain_ready(self, deadline: float, spin_end: float) -> None:
+        """``drain`` on sockets: one ``poll`` says which buses have frames (one
+        syscall per pass instead of a failing ``recv`` per empty bus), one frame per
+        ready bus per pass."""
+        ready_now = self._poller.poll
+        by_fd = self._io_by_fd
+        clock = self._clock
+        max_frames = self._max_frames
+        while self._pending > 0:
+            ready = ready_now(0)
+            if ready:
+                for fd, _ in ready:
+                    io = by_fd[fd]
+                    if io.frames_this_tick >= max_frames:
+                        continue
+                    fr = io.recv()
+                    if fr is None:
+                        continue
+                    io.frames_this_tick += 1
+                    if io.frames_this_tick == max_frames:
+                        io.overflow_ticks += 1
+                    self._handle(io, fr)
+                if clock() >= deadline:
+                    break
+                continue
+            now = clock()
+            remaining = deadline - now
+            if remaining <= 0:
+                break
+            if now < spin_end:
+                continue
+            select.select(self._filenos, [], [], remaining)
 
     def _handle(self, io: _BusIo, fr: tuple[int, bytes, int]) -> None:
         arb, data, flags = fr

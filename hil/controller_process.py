@@ -55,6 +55,7 @@ import json  # noqa: E402
 import math  # noqa: E402
 import signal  # noqa: E402
 import sys  # noqa: E402
+import threading  # noqa: E402
 import time  # noqa: E402
 import traceback  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
@@ -98,6 +99,7 @@ class RealtimeSpec:
     enabled: bool = True            # apply the settings below in real-time mode
     fifo_priority: int = 80         # SCHED_FIFO priority of the loop thread (0 = keep)
     cpu: int = -1                   # pin the loop thread to this CPU (-1 = no pinning)
+    helper_cpu: int = -1            # pin the process's other threads here (-1 = leave them)
     mlockall: bool = True
     timerslack_ns: int = 1          # prctl(PR_SET_TIMERSLACK)
     switch_interval_us: float = 200.0   # sys.setswitchinterval
@@ -135,6 +137,7 @@ LIMITS = {
     "loop.realtime_rx_deadline_ms": (0.0, 1000.0),
     "loop.duration_s": (0.0, 1e7),
     "realtime.fifo_priority": (0, 99), "realtime.cpu": (-1, 4095),
+    "realtime.helper_cpu": (-1, 4095),
     "realtime.timerslack_ns": (1, 10_000_000), "realtime.switch_interval_us": (10.0, 100_000.0),
     "realtime.gc_slack_us": (0.0, 100_000.0), "realtime.gc_every_ticks": (1, 10_000_000),
     "realtime.spin_us": (0.0, 5000.0), "realtime.rx_spin_us": (0.0, 100_000.0),
@@ -253,13 +256,26 @@ class Histogram:
                 "mean": round(self.total / self.n, 1) if self.n else 0.0}
 
 
+LATE_WAKEUP_US = 500.0   # a wake-up this late: the CPU was not given to the loop in time
+OVERRUN_TIMES = 1000     # wake-up times of the first overruns, in the summary (benchmarks
+#                          line them up with the machine's steal time)
+
+
 class LoopTimer:
+    """Per-tick statistics. ``late_wakeups`` / ``overruns_after_late_wakeup`` only
+    attribute: an overrun of a tick that already started more than
+    ``LATE_WAKEUP_US`` late (a SCHED_FIFO thread on its own CPU: the machine did not
+    run it -- on a VM, the host) is still an overrun."""
+
     def __init__(self):
         self.busy = Histogram()        # wake-up .. end of the tick's work
         self.compute = Histogram()     # control core + safety (only when it runs)
         self.lateness = Histogram()    # wake-up after the absolute deadline (real time)
         self.overruns = 0
         self.skipped = 0               # whole periods skipped after an overrun
+        self.late_wakeups = 0          # slept, and woke more than LATE_WAKEUP_US after the deadline
+        self.late_overruns = 0         # overruns of those ticks (counted in overruns too)
+        self.overrun_at: list[int] = []   # CLOCK_MONOTONIC ns of the first OVERRUN_TIMES
         self.gc_runs = 0
         self.ticks = 0
         self.worst: list[tuple[float, int]] = []   # (busy us, tick) of the slowest ticks
@@ -282,6 +298,9 @@ class LoopTimer:
                 "compute_us": self.compute.summary(), "lateness_us": self.lateness.summary(),
                 "overruns": self.overruns,
                 "overrun_pct": round(100.0 * self.overruns / self.ticks, 4) if self.ticks else 0.0,
+                "late_wakeups": self.late_wakeups, "late_wakeup_us": LATE_WAKEUP_US,
+                "overruns_after_late_wakeup": self.late_overruns,
+                "overrun_at_ns": self.overrun_at,
                 "skipped_periods": self.skipped, "gc_runs": self.gc_runs,
                 "slowest_ticks": [{"tick": k, "busy_us": b} for b, k in self.worst]}
 
@@ -301,6 +320,7 @@ class _Timespec(ctypes.Structure):
 
 
 CLOCK_MONOTONIC, TIMER_ABSTIME = 1, 1
+LATE_WAKEUP_NS = int(LATE_WAKEUP_US * 1000)
 
 
 class AbsoluteSleeper:
@@ -336,6 +356,31 @@ class AbsoluteSleeper:
                 pass
 
 
+def pin_helper_threads(cpu: int) -> str:
+    """Pin every thread of this process but the calling one (the telemetry publisher,
+    library threads) to ``cpu``. On the loop's CPU they run only while the loop
+    sleeps or waits, and a helper holding the GIL is never preempted for long by a
+    real-time task on another CPU (here the fake robot's, SCHED_FIFO): that would
+    keep the loop from the GIL until the other task yields (priority inversion).
+    Threads started later inherit the loop thread's affinity."""
+    me = threading.get_native_id()
+    done, failed = 0, []
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError as e:
+        return f"helper threads -> cpu {cpu}: cannot list threads ({e.strerror})"
+    for tid in tids:
+        if tid == me:
+            continue
+        try:
+            os.sched_setaffinity(tid, {cpu})
+            done += 1
+        except OSError as e:
+            failed.append(f"{tid}: {e.strerror}")
+    return (f"helper threads -> cpu {cpu}: {done} ok" +
+            (f", failed {'; '.join(failed)}" if failed else ""))
+
+
 def setup_realtime(spec: RealtimeSpec) -> list[str]:
     """Apply the real-time settings of ``spec`` to the calling thread / process;
     one report item per setting ('ok' or why not)."""
@@ -355,6 +400,8 @@ def setup_realtime(spec: RealtimeSpec) -> list[str]:
         except OSError as e:
             out.append(f"cpu {spec.cpu}: failed ({e.strerror}; allowed: "
                        f"{sorted(os.sched_getaffinity(0))})")
+    if spec.helper_cpu >= 0:
+        out.append(pin_helper_threads(spec.helper_cpu))
     if spec.mlockall:
         r = libc.mlockall(1 | 2)   # MCL_CURRENT | MCL_FUTURE
         if r == 0:
@@ -720,6 +767,7 @@ class ControllerProcess:
         running = True
         since_gc = 0
         while running:
+            slept = deadline > now_ns()       # (else the last tick ended after this deadline)
             sleeper.sleep_until(deadline)
             wake = now_ns()
             late = wake - deadline
@@ -738,8 +786,15 @@ class ControllerProcess:
             timer.note(busy * 1e-3, self.tick_index - 1)
             timer.lateness.add(late * 1e-3)
             timer.ticks += 1
+            late_start = slept and late > LATE_WAKEUP_NS
+            if late_start:
+                timer.late_wakeups += 1
             if end > deadline:
                 timer.overruns += 1
+                if len(timer.overrun_at) < OVERRUN_TIMES:
+                    timer.overrun_at.append(wake)
+                if late_start:
+                    timer.late_overruns += 1
                 if end > deadline + period:             # whole periods lost: skip them
                     n = (end - deadline) // period
                     deadline += n * period

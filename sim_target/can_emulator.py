@@ -132,12 +132,14 @@ class EmulatorConfig:
     control_rate_hz: float = 500.0
     physics_dt_s: float = 0.001     # realtime only: plant step
     sync_gather_ms: float = 50.0    # lockstep: wait this long for a bus's SYNC
-    sync_guard_us: float = 250.0    # realtime: no physics step starts this close before the
+    sync_guard_us: float = 400.0    # realtime: no physics step starts this close before the
     #                                 expected SYNC (it waits until the SYNC is answered)
     sync_hold_us: float = 500.0     # realtime: ... nor until this long after it (a SYNC
     #                                 later than that: physics goes on without it)
     sync_spin_us: float = 150.0     # realtime: busy-poll from this long before the expected
     #                                 SYNC (no wake-up latency); 0 = block in select only
+    gc_every_s: float = 1.0         # realtime: automatic GC off (gc.freeze); a generation-0
+    #                                 collection this often, in the slack after a reply (0 = leave GC)
     noise: NoiseSpec = NoiseSpec()
     latency: LatencySpec = LatencySpec()
     faults: FaultSpec = FaultSpec()
@@ -163,6 +165,9 @@ class EmulatorStats:
     malformed: int = 0
     late_syncs: int = 0
     prepared_replies: int = 0        # realtime: SYNCs answered with the prepared frames
+    gc_runs: int = 0                 # realtime: generation-0 collections in the slack
+    physics_skipped_s: float = 0.0   # realtime: wall time the process lost (> 20 ms behind)
+    #                                  that physics did not simulate
     gather_timeouts: int = 0
     send_errors: int = 0
 
@@ -366,8 +371,15 @@ class CanEmulator:
             bus = self._raw[spec.name]
             self.sides.append(_BusSide(spec.name, bus, spec.fd, motors, fts, has_imu,
                                        fio=frame_io(bus, spec.interface, spec.channel,
-                                                    spec.port, spec.fd)))
+                                                    spec.port, spec.fd, drop_own="device")))
         self._motor_order = [m for s in self.sides for m in s.motors]
+        self._poller = None
+        self._side_by_fd: dict[int, _BusSide] = {}
+        if all(sd.fio.fileno is not None for sd in self.sides):
+            self._poller = select.poll()
+            for sd in self.sides:
+                self._poller.register(sd.fio.fileno, select.POLLIN)
+                self._side_by_fd[sd.fio.fileno] = sd
         self._stagger = {m.index: k for k, m in enumerate(self._motor_order)}
         for side in self.sides:          # a device hears only its own bus
             for m in side.motors:
@@ -423,7 +435,13 @@ class CanEmulator:
         Lock-step: a bus that brings the next SYNC while the pending step still waits
         for other buses is not read further until that step is done (its SYNC is held),
         so a backlog (a stalled emulator, the host gone on after its deadline) is worked
-        off one step per SYNC, with every frame in its own period."""
+        off one step per SYNC, with every frame in its own period.
+
+        Real time: one frame per bus per pass (round robin), so the SYNCs of all
+        buses are answered before the echoes of the first replies are read (each bus
+        hears its own frames back on udp_multicast)."""
+        if not self._lockstep:
+            return self._poll_round_robin()
         did = False
         progress = True
         while progress:
@@ -448,6 +466,35 @@ class CanEmulator:
                     self.stats.gather_timeouts += 1
                     self._step()
                     progress = True
+            did = did or progress
+        return did
+
+    def _poll_round_robin(self) -> bool:
+        if self._poller is not None:      # one poll syscall says which buses have frames
+            did = False
+            ready_now = self._poller.poll
+            by_fd = self._side_by_fd
+            while True:
+                got = False
+                for fd, _ in ready_now(0):
+                    side = by_fd[fd]
+                    msg = side.fio.recv()
+                    if msg is not None:
+                        got = True
+                        self._on_frame(side, msg)
+                if not got:                   # (also an error condition on a socket)
+                    return did
+                did = True
+        did = False
+        progress = True
+        sides = self.sides
+        while progress:
+            progress = False
+            for side in sides:
+                msg = side.fio.recv()
+                if msg is not None:
+                    progress = True
+                    self._on_frame(side, msg)
             did = did or progress
         return did
 
@@ -820,7 +867,26 @@ class CanEmulator:
         ~100 us on this VM). The deferred step runs right after the reply and the
         plant's time catches up with the wall clock (``target``), so physics keeps
         the wall-clock pace: a step is at most ``sync_guard_us + sync_hold_us`` late,
-        never lost."""
+        never lost. One step per pass of the loop, so after a stall the catch-up is
+        interleaved with the SYNCs instead of a burst that makes the next ones wait;
+        a stall of more than 20 ms (the process did not run) is not simulated
+        (``stats.physics_skipped_s``): the world stood still with the process."""
+        import gc
+        gc_every = self.cfg.gc_every_s
+        if gc_every > 0:
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+        try:
+            self._run_realtime(should_stop, duration_s, gc_every)
+        finally:
+            if gc_every > 0:
+                gc.enable()
+                gc.unfreeze()
+
+    def _run_realtime(self, should_stop: Callable[[], bool], duration_s: float,
+                      gc_every: float) -> None:
+        import gc
         dt = self.cfg.physics_dt_s
         period = self.cfg.period_s
         guard = self.cfg.sync_guard_us * 1e-6
@@ -830,6 +896,8 @@ class CanEmulator:
         t0 = wall()
         sim0 = self.plant.time
         next_t = t0
+        next_gc = t0 + gc_every
+        max_lag = max(0.02, 10 * dt)
         while not should_stop():
             now = wall()
             if duration_s and now - t0 >= duration_s:
@@ -848,16 +916,31 @@ class CanEmulator:
                 self._invalidate()           # the plant moves: a prepared sample is old
                 self.plant.set_commands(self._effective_commands(now))
                 target = sim0 + (now - t0)
-                while self.plant.time + 0.5 * dt <= target:
-                    self.plant.advance(dt)
-                next_t += dt
-                if next_t < now - 10 * dt:   # fell behind: resynchronise, don't spiral
-                    next_t = now + dt
+                lag = target - self.plant.time
+                if lag > max_lag:            # this process did not run (a stall of the
+                    sim0 -= lag - dt         # machine): the world stood still with it
+                    target -= lag - dt
+                    self.stats.physics_skipped_s += lag - dt
+                if self.plant.time + 0.5 * dt <= target:
+                    self.plant.advance(dt)   # one step per pass: a SYNC waits for one
+                    #                          step at most, even while catching up
+                if self.plant.time + 0.5 * dt <= target:
+                    next_t = now             # still behind: again after the next poll
+                else:
+                    next_t += dt
+                    if next_t < now - 10 * dt:   # resynchronise, don't spiral
+                        next_t = now + dt
                 if expect is not None and next_t >= expect - guard:
                     self._prepare_if_needed()    # the last step before the SYNC
                 continue
             if expect is not None and spin > 0.0 and expect - spin <= now <= expect + hold:
                 continue                     # spin: the SYNC is due any moment
+            if gc_every > 0 and now >= next_gc and (
+                    expect is None or expect - guard - now > 0.5 * period):
+                gc.collect(0)                # young objects only: ~10..100 us, in the slack
+                self.stats.gc_runs += 1
+                next_gc = now + gc_every
+                continue
             wake = next_t
             if expect is not None and spin > 0.0 and now < expect - spin:
                 wake = min(wake, expect - spin)

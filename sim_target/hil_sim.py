@@ -12,7 +12,7 @@ Config (``config/sim_can.toml``)::
     buses = "buses.toml"                 # relative to this file
     [plant]  factory = "module:callable", args = {...}
     [clock]  mode, control_rate_hz, physics_dt_s, sync_gather_ms,
-             sync_guard_us, sync_hold_us, sync_spin_us (real time)
+             sync_guard_us, sync_hold_us, sync_spin_us, gc_every_s (real time)
     [noise] [latency] [driver]           # see sim_target.can_emulator
     [faults] drop_fraction, [[faults.silence]], [[faults.delay]],
              [[faults.saturate]], [[faults.error_frames]]
@@ -59,7 +59,7 @@ _LIMITS: dict[str, tuple[float, float]] = {
     "control_rate_hz": (1.0, 10000.0), "physics_dt_s": (1e-5, 0.1),
     "sync_gather_ms": (0.1, 10000.0), "seed": (0, 2 ** 63 - 1),
     "sync_guard_us": (0.0, 100000.0), "sync_hold_us": (0.0, 100000.0),
-    "sync_spin_us": (0.0, 100000.0),
+    "sync_spin_us": (0.0, 100000.0), "gc_every_s": (0.0, 3600.0),
     "motor_ticks": (0, 60), "ft_ticks": (0, 60), "imu_ticks": (0, 60),
     "drop_fraction": (0.0, 1.0), "temperature_c": (-40.0, 200.0),
     "bus_voltage_v": (0.0, 255.0), "torque_limit_nm": (0.0, 10000.0),

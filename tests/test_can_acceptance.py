@@ -441,6 +441,7 @@ def client_main(argv: list[str]) -> int:
             res["status_missed"] = sum(m.status_missed for m in h.motors)
             res["incomplete_ticks"] = sum(b.incomplete_ticks for b in h.buses)
             res["echoes"] = sum(b.echoes_ignored for b in h.buses)
+            res["kernel_filter"] = all(b.kernel_filter for b in h.buses)
     except BaseException:
         emu.kill()
         emu.communicate(timeout=10)
@@ -581,7 +582,8 @@ to_step = {silence_from + 9}
     assert wd["after_clear_latched"] == 0 and wd["after_clear_fresh_ticks"] > 0
     emu = res["emulator"]
     assert emu["mode_refused"] >= 12 and emu["malformed"] == 0
-    assert res["duplicate_frames"] == 0 and res["echoes"] > 0
+    # udp echoes every frame to its sender: the socket filter drops our own in the kernel
+    assert res["duplicate_frames"] == 0 and res["kernel_filter"] and res["echoes"] == 0
     # the capture decodes with the DBC through the cantools CLI
     assert res["captured_frames"] > 1000
     r = subprocess.run([sys.executable, "-m", "cantools", "decode", "-s",

@@ -151,3 +151,81 @@ def test_udp_multicast_io_round_trip_in_private_netns(tmp_path):
     arb, data = make_error_frame("error_passive")
     assert res["error"] == [arb, list(data), True]
     assert res["after_garbage"] == [0x402, [1]] and res["malformed"] == 1
+
+
+def test_echo_filter_program_shape():
+    from drivers.frame_io import DROP, echo_filter_program
+    for role in ("host", "device"):
+        prog = echo_filter_program(role)
+        assert len(prog) < 64 and prog[-1] == (0x06, 0, 0, 0xFFFFFFFF)
+        assert sum(1 for ins in prog if ins == (0x06, 0, 0, DROP)) == 1
+        for i, (code, jt, jf, _) in enumerate(prog):     # every jump lands inside
+            if code & 0x07 == 0x05:
+                assert i + 1 + max(jt, jf) < len(prog)
+    with pytest.raises(ValueError, match="host"):
+        echo_filter_program("both")
+
+
+FILTER = textwrap.dedent(r'''
+    import json, time
+    import can
+    from drivers.bus_config import load_bus_config
+    from drivers.factory import open_buses, close_buses
+    from drivers.frame_io import frame_io, F_ERROR
+    from drivers.errors import make_error_frame
+    cfg = load_bus_config(sys_argv_buses).with_ports(47200)
+    spec = cfg.buses[0]
+    hb, db = open_buses(cfg), open_buses(cfg)
+    host = frame_io(hb[spec.name], spec.interface, spec.channel, spec.port, drop_own="host")
+    dev = frame_io(db[spec.name], spec.interface, spec.channel, spec.port, drop_own="device")
+    def collect(fio):
+        out, end = [], time.monotonic() + 0.3
+        while time.monotonic() < end:
+            r = fio.recv()
+            if r is None:
+                time.sleep(0.001)
+            else:
+                out.append([r[0], list(r[1]), r[2]])
+        return out
+    # every id encoding python-can uses: fixint (< 0x80), 0xcc (< 0x100), 0xcd
+    host_ids = [0x000, 0x001, 0x07F, 0x080, 0x0FF, 0x100, 0x212, 0x3FF]
+    dev_ids = [0x400, 0x401, 0x4FF, 0x512, 0x7FF]
+    for arb in host_ids:
+        host.send(arb, bytes([arb & 0xFF]))
+    for arb in dev_ids:
+        dev.send(arb, bytes([arb & 0xFF]))
+    err_arb, err_data = make_error_frame("bus_off")
+    dev.send(err_arb, err_data, error=True)           # error frames reach the host
+    # a foreign extended-id frame in the command range is not ours: passed up
+    db[spec.name].send(can.Message(arbitration_id=0x005, is_extended_id=True, data=b"\x01"))
+    print(json.dumps({"kernel": [host.kernel_filter, dev.kernel_filter],
+                      "host_got": collect(host), "dev_got": collect(dev)}))
+    host.close(); dev.close(); close_buses(hb); close_buses(db)
+''')
+
+
+def test_echo_filter_drops_only_the_own_direction_in_private_netns(tmp_path):
+    reason = _netns_available()
+    if reason:
+        pytest.skip(reason)
+    script = tmp_path / "flt.py"
+    script.write_text(f"sys_argv_buses = {str(ROOT / 'config' / 'buses.toml')!r}\n" + FILTER)
+    r = _run_in_netns([sys.executable, str(script)], timeout=60)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert res["kernel"] == [True, True]
+    host_ids = [0x000, 0x001, 0x07F, 0x080, 0x0FF, 0x100, 0x212, 0x3FF]
+    dev_ids = [0x400, 0x401, 0x4FF, 0x512, 0x7FF]
+    err_arb, err_data = make_error_frame("bus_off")
+    got_h = [(a, d, f) for a, d, f in res["host_got"]]
+    got_d = [(a, d, f) for a, d, f in res["dev_got"]]
+    # the host hears the devices' feedback, the error frame and the foreign frame only
+    assert [a for a, _, f in got_h if not f] == dev_ids
+    assert (err_arb, list(err_data), F_ERROR) in got_h
+    assert (0x005, [1], F_EXTENDED) in got_h
+    assert len(got_h) == len(dev_ids) + 2
+    # the devices hear the host's frames, the foreign frame and (error frames pass
+    # every filter) their own error frame, not their own feedback
+    assert [a for a, _, f in got_d if not f] == host_ids
+    assert (0x005, [1], F_EXTENDED) in got_d and (err_arb, list(err_data), F_ERROR) in got_d
+    assert len(got_d) == len(host_ids) + 2

@@ -66,6 +66,7 @@ HOST_SCRIPT = textwrap.dedent(r'''
         "fz_left": float(s.ft_left.force[2]), "quat": s.imu.quat_wxyz.tolist(),
         "modes": [int(m.mode) for m in h.motors],
         "echoes": sum(b.echoes_ignored for b in h.buses),
+        "kernel_filter": all(b.kernel_filter for b in h.buses),
         "bus_off_ft": h.bus("ft").bus_off_frames, "errors": h.error_frames,
         "stale": sum(d.stale_frames for d in h.devices),
         "emulator": stats, "emulator_rc": emu.returncode}))
@@ -131,7 +132,8 @@ def test_lockstep_hil_over_udp_multicast_in_private_netns(tmp_path):
     assert all(m == 2 for m in res["modes"])
     assert abs(res["fz_left"] - 392.4) < 30.0
     assert abs(sum(x * x for x in res["quat"]) - 1.0) < 1e-6
-    assert res["echoes"] > TICKS * 12          # udp echoes our own frames: ignored by id
+    # udp echoes our own frames; the socket filter drops them before they reach us
+    assert res["kernel_filter"] and res["echoes"] == 0
     assert res["bus_off_ft"] == 1              # error frames survive the transport
     emu = res["emulator"]
     assert emu["steps"] >= 0.95 * TICKS and emu["commands_accepted"] > 0.9 * 12 * TICKS

@@ -4,7 +4,7 @@ the CAN emulator, physics at wall-clock pace) as two processes over CAN-over-UDP
 and LCM inside a private network namespace, the robot standing then walking in
 place for the whole run.
 
-    python bench/bench_hil.py [--duration 60] [--rates 250,333.333,1000] [--sweep-duration 15]
+    python bench/bench_hil.py [--duration 60] [--rates 250,333.333,750,1000] [--sweep-duration 15]
     python bench/bench_hil.py --spy-log RUN.lcmlog       # only the decoded channel list
 
 1. 500 Hz for ``--duration`` s: tick busy time (read .. LCM: the whole tick's work)
@@ -168,7 +168,10 @@ def _fmt_rate(rate: float) -> str:
 
 def write_configs(rate: float, work: Path, url: str) -> tuple[Path, Path]:
     """(controller process config, sim config) for ``rate`` Hz in ``work``: copies
-    of the repository's files with the rates changed (core, loop, fake robot)."""
+    of the repository's files with the rates changed (core, loop, fake robot). Above
+    500 Hz the real-time windows set for the 2 ms period shrink with the period
+    (factor 500 / rate): the loop's pre-deadline spin, its receive deadline and
+    drain spin, the fake robot's SYNC guard / hold / spin."""
     work.mkdir(parents=True, exist_ok=True)
     r = repr(float(rate))
     ctl_core = CONFIG / "controller.toml"
@@ -180,6 +183,13 @@ def write_configs(rate: float, work: Path, url: str) -> tuple[Path, Path]:
         ctl_core = work / "controller.toml"
         ctl_core.write_text(core)
         proc = re.sub(r"(?m)^rate_hz = 500\.0", f"rate_hz = {r}", proc)
+    f = min(1.0, 500.0 / rate)
+    if f < 1.0:
+        for key in ("spin_us", "realtime_rx_deadline_ms", "rx_spin_us"):
+            m = re.search(rf"(?m)^{key} = ([0-9.]+)", proc)
+            if m is None:
+                raise RuntimeError(f"controller_process.toml: no '{key} = ...' line to scale")
+            proc = proc[:m.start(1)] + repr(round(float(m.group(1)) * f, 4)) + proc[m.end(1):]
     proc = proc.replace('controller = "controller.toml"', f'controller = "{ctl_core}"')
     proc = proc.replace('buses = "buses.toml"', f'buses = "{CONFIG / "buses.toml"}"')
     proc_path = work / "controller_process.toml"
@@ -190,7 +200,11 @@ def write_configs(rate: float, work: Path, url: str) -> tuple[Path, Path]:
     sim["buses"] = str(CONFIG / "buses.toml")
     sim["plant"] = {"factory": "sim_target.lcm_sim_bridge:bridged_robot_sim",
                     "args": {"url": url, "gt_rate_hz": 50.0, "gantry": True}}
-    sim.setdefault("clock", {}).update({"mode": "realtime", "control_rate_hz": float(rate)})
+    clock = sim.setdefault("clock", {})
+    clock.update({"mode": "realtime", "control_rate_hz": float(rate)})
+    for key in ("sync_guard_us", "sync_hold_us", "sync_spin_us"):
+        if key in clock:
+            clock[key] = round(float(clock[key]) * f, 1)
     sim.setdefault("run", {}).update({"idle_timeout_s": 0.0, "duration_s": 0.0, "max_steps": 0})
     sim_path = work / "sim.toml"
     sim_path.write_text(toml_dumps(sim, inline={"args"}))
@@ -417,7 +431,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python bench/bench_hil.py",
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=60.0, help="the 500 Hz run (s, default 60)")
-    ap.add_argument("--rates", default="250,333.333,1000",
+    ap.add_argument("--rates", default="250,333.333,750,1000",
                     help="other rates to try (Hz, comma-separated; 500 is the main run)")
     ap.add_argument("--sweep-duration", type=float, default=15.0, help="s per other rate")
     ap.add_argument("--no-sweep", action="store_true")

@@ -21,15 +21,27 @@ Lateness (wake-up after the deadline), busy time (wake-up .. end of step 8) and
 the core's compute time are measured every tick into 1-us histograms (p50 / p99 /
 max since start, published in the status); an overrun is a tick that ends after
 the next deadline (real time only; whole missed periods are skipped, counted).
+The tick includes the wait for the feedback (steps 1-3): the order above is kept
+for real time too (SYNC at the start of the tick, so the samples are as fresh as
+the devices answer -- ~0.1 ms on SocketCAN, ~0.25 ms from the fake robot here --
+and the wait is inside the tick the overrun is measured on). For attribution only,
+the summary also counts the wake-ups more than ``LATE_WAKEUP_US`` late after a real
+sleep (the SCHED_FIFO loop thread on its own CPU was not run: on this VM, the host)
+and the overruns among them, and keeps the wake-up times of the first overruns.
 The one INIT tick that warms the core up (first calls are slow) is left out of the
 statistics and reported as ``warmup_ms``; the clock is re-anchored after it.
 
 Real-time set-up when ``realtime.enabled`` (and permitted; one report line either
-way): ``prctl(PR_SET_TIMERSLACK)``, CPU affinity, ``mlockall``, ``SCHED_FIFO`` for the
-loop thread only (the publisher thread and LCM's receive thread are started first
-and keep the normal policy), ``sys.setswitchinterval`` short so the loop gets the GIL
+way): ``prctl(PR_SET_TIMERSLACK)``, CPU affinity, the process's other threads
+(telemetry publisher) pinned to the loop's CPU (``realtime.helper_cpu``: they run
+while the loop sleeps, and never hold the GIL while preempted by a real-time task
+elsewhere), ``mlockall``, ``SCHED_FIFO`` for the loop thread only (the other threads
+keep the normal policy), ``sys.setswitchinterval`` short so the loop gets the GIL
 back quickly, ``gc.freeze()`` + ``gc.disable()`` after start-up with a generation-0
-collection only when the tick has ``gc_slack_us`` of slack left.
+collection only when the tick has ``gc_slack_us`` of slack left; busy-waiting the
+last ``spin_us`` before each deadline and busy-polling the feedback drain for
+``rx_spin_us`` (``host.rx_spin_ms``) instead of sleeping in ``select``: a wake-up
+costs ~100 us on this VM and leaves the caches cold.
 
 Pushes are forwarded to the fake robot as ``sim_command_t`` (published from the loop
 thread, so in lock-step they precede the next SYNC); the operator's push is acked

@@ -399,6 +399,7 @@ class CanEmulator:
         self._pending_since = 0.0
         self._sync_wall: float | None = None   # realtime: wall time of the latest new SYNC
         self._prepared: tuple | None = None    # realtime: (counter, sample, frames by bus)
+        self._uncommitted: tuple | None = None  # realtime: a prepared reply's sample
         self._reply_frames: tuple | None = None   # realtime: (counter, frames) being sent
         self._prep_refused: int | None = None
         self._check_fault_labels()
@@ -541,8 +542,6 @@ class CanEmulator:
             self._apply_inbox(side, self._wall())
 
     def _apply_inbox(self, side: _BusSide, now: float) -> None:
-        if side.inbox and (self._prepared is not None or self._reply_frames is not None):
-            self._invalidate()                # a frame of this tick may change
         for kind, payload in side.inbox:
             if kind == "estop":
                 for m in side.motors:       # each driver hears the e-stop on its own bus
@@ -557,6 +556,7 @@ class CanEmulator:
                 dev.on_clear(now)
             elif kind == "tare":
                 dev.tare_pending = True
+                self._invalidate()            # the prepared F/T values are pre-tare
         side.inbox.clear()
 
     def _on_sync(self, side: _BusSide, counter: int) -> None:
@@ -572,8 +572,11 @@ class CanEmulator:
                 self._sync_wall = self._wall()
                 self.stats.steps += 1
                 pr, self._prepared = self._prepared, None
+                self._flush_commit()
                 if pr is not None and pr[0] == counter:
-                    self._commit(pr[1])            # sampled just before, nothing moved since
+                    # sampled just before, the plant has not moved since; the histories
+                    # take the sample once the replies are out (_flush_commit)
+                    self._uncommitted = pr[1]
                     self._reply_frames = (counter, pr[2])
                     self.stats.prepared_replies += 1
                 else:
@@ -625,7 +628,14 @@ class CanEmulator:
     def _sample_all(self) -> None:
         """Sample every device from the plant's true state (noise drawn in a fixed
         order every step, whatever is dropped or silenced)."""
+        self._flush_commit()
         self._commit(self._measure(self.stats.steps))
+
+    def _flush_commit(self) -> None:
+        """Real time: put the sample of a prepared reply into the histories."""
+        if self._uncommitted is not None:
+            sample, self._uncommitted = self._uncommitted, None
+            self._commit(sample)
 
     def _measure(self, step: int) -> tuple:
         """One sample of every device, not yet in the histories: (motor (q, qd, tau)
@@ -681,18 +691,28 @@ class CanEmulator:
         """Real time, just before the SYNC with ``counter`` is due: take the sample
         and encode every bus's feedback now (the plant does not move until that SYNC
         is answered, see ``run_realtime``), so the reply is only the sends. Anything
-        that could change a frame before the SYNC (a physics step, any command
-        applied) throws it away and the SYNC samples as usual. Not with fault
+        that could change a frame's values before the SYNC (a physics step, a tare)
+        throws it away and the SYNC samples as usual; a command, mode request, clear
+        or e-stop in between only changes a driver's status bits, which are checked
+        at the SYNC (that driver's frame re-encoded if they differ). Not with fault
         injection or a tare pending (those keep the plain path)."""
         if self._has_faults or self.cfg.faults.saturate or any(
                 ft.tare_pending for ft in self.fts.values()):
             self._prep_refused = counter
             return
+        self._flush_commit()
         sample = self._measure(self.stats.steps + 1)
         view = self._pending_view(sample)
-        frames = {id(side): [(arb, data) for _, arb, data in
-                             self._device_frames(side, counter, view, status=False)]
-                  for side in self.sides}
+        lat = self.cfg.latency.motor_ticks
+        frames = {}
+        for side in self.sides:
+            fr = [(arb, data) for _, arb, data in
+                  self._device_frames(side, counter, view, status=False)]
+            checks = []
+            for i, m in enumerate(side.motors):     # the motor frames come first
+                q, qd, tau = self._aged(m.history, lat, view)
+                checks.append((i, m, q, qd, tau, m.fb_status(tau)))
+            frames[id(side)] = (fr, checks)
         self._prepared = (counter, sample, frames)
 
     def _invalidate(self) -> None:
@@ -764,11 +784,17 @@ class CanEmulator:
         if not self._has_faults:          # the common case: every frame, now
             prepared = self._reply_frames
             if prepared is not None and not buffer and prepared[0] == counter:
-                for arb, data in prepared[1][id(side)]:
+                fr, checks = prepared[1][id(side)]
+                for i, m, q, qd, tau, st in checks:
+                    now_st = m.fb_status(tau)
+                    if now_st != st:      # a command / mode / e-stop since: re-encode
+                        fr[i] = (fr[i][0], codec.encode_motor_fb(q, qd, tau, now_st, counter))
+                for arb, data in fr:
                     self._send(side, arb, data)
                 for _, arb, data in self._status_frames(side):
                     self._send(side, arb, data)
                 return
+            self._flush_commit()
             if buffer:
                 side.outbox = [(arb, data) for _, arb, data in self._device_frames(side, counter)]
             else:
@@ -903,6 +929,7 @@ class CanEmulator:
             if duration_s and now - t0 >= duration_s:
                 return
             self.poll()
+            self._flush_commit()             # the replies are out: histories now
             now = wall()
             expect = None if self._sync_wall is None else self._sync_wall + period
             soon = expect is not None and expect - guard <= now <= expect + hold

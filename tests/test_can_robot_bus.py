@@ -397,3 +397,54 @@ def test_emulator_config_is_frozen_dataclass():
     cfg = EmulatorConfig()
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.clock = "realtime"  # type: ignore[misc]
+
+
+def _realtime_pair(latency: LatencySpec):
+    """Two real-time emulators on their own virtual buses, same seed and plant."""
+    out = []
+    for _ in range(2):
+        cfg = base_config().as_virtual(f"rt-{uuid.uuid4().hex}")
+        buses = open_buses(cfg)
+        emu = CanEmulator(FakePlant(q0=0.1), cfg,
+                          EmulatorConfig(clock="realtime", latency=latency,
+                                         noise=NoiseSpec(seed=3, qd_rad_s=0.01, force_n=1.0,
+                                                         gyro_rad_s=0.01)),
+                          buses=buses)
+        sent: list = []
+        emu._send = lambda side, arb, data, error=False, sent=sent: sent.append(
+            (side.name, arb, bytes(data)))
+        out.append((emu, buses, sent))
+    return out
+
+
+@pytest.mark.parametrize("latency", [LatencySpec(), LatencySpec(motor_ticks=1, ft_ticks=2,
+                                                                imu_ticks=1)])
+def test_prepared_reply_sends_the_same_frames_as_sampling_at_the_sync(latency):
+    """Real time: the reply prepared before the SYNC (sample + encode, see
+    ``CanEmulator._prepare``) is byte-for-byte the reply sampled at the SYNC, with
+    sample latency, and also when a mode request lands in between (status bits)."""
+    (a, ba, sa), (b, bb, sb) = _realtime_pair(latency)
+    try:
+        for k in range(1, 12):
+            counter = k & 0xFF
+            for emu in (a, b):
+                emu.plant.advance(DT)
+            a._prepare(counter)                      # a: prepared, b: plain
+            if k == 7:                               # a mode request after the prepare
+                for emu in (a, b):
+                    m = emu.motors["l_knee"]
+                    m.on_mode(int(JointMode.IMPEDANCE), 0.0)
+                    m.on_cmd(codec.MotorCmd(0.0, 0.0, 0.0, 0.0, 0.0, 3), 0.0)
+                    m.on_cmd(codec.MotorCmd(0.0, 0.0, 0.0, 0.0, 0.0, 3), 0.0)  # repeated
+            for side_a, side_b in zip(a.sides, b.sides):
+                a._on_sync(side_a, counter)
+                b._on_sync(side_b, counter)
+            a._flush_commit()
+            assert sa == sb, k
+            sa.clear()
+            sb.clear()
+        assert a.stats.prepared_replies == 11 and b.stats.prepared_replies == 0
+    finally:
+        for emu, buses, _ in ((a, ba, sa), (b, bb, sb)):
+            emu.close()
+            close_buses(buses)

@@ -176,7 +176,7 @@ def test_both_process_configs_load_and_differ_only_where_the_hardware_does():
     assert effective_rx_deadline_ms(robot.process, robot.buses.host.rx_deadline_ms) == 1.0
     assert effective_rx_deadline_ms(sim.process, sim.buses.host.rx_deadline_ms) == 20.0
     rt = dataclasses.replace(sim.process, loop=dataclasses.replace(sim.process.loop, clock="realtime"))
-    assert effective_rx_deadline_ms(rt, 20.0) == 1.3
+    assert effective_rx_deadline_ms(rt, 20.0) == 1.0
 
 
 def _write(tmp_path, text: str) -> Path:

@@ -12,7 +12,13 @@ place for the whole run.
    absolute deadline (p50 / p99 / max), overruns (count and %), periods skipped, CAN
    frames per tick (both directions, counted by the fake robot), the real-time
    set-up of both processes (SCHED_FIFO, CPU pinning, mlockall: "not permitted"
-   is reported, not hidden) and whether the robot walked the whole time.
+   is reported, not hidden) and whether the robot walked the whole time. The
+   overruns are counted as the controller counts them; next to them, for
+   attribution only: how many fell in ticks whose loop thread was not run (woke
+   > 500 us late after a sleep, or got > 300 us less CPU time than wall time), in
+   which the fake robot's thread was not run within a period (its stall spans), and
+   near a step of the VM's steal time (sampled every 5 ms); the load average at the
+   start and the end, the CPU used by everything else.
 2. The same, shorter, at each of ``--rates`` (the 500 Hz run counts as one): the
    control core's rate_hz, the loop's and the fake robot's are changed together
    (temporary copies of the configs; the repository's files are not touched);
@@ -259,16 +265,34 @@ class StealSampler:
         s = self.samples
         return [t for (t, v), (_, u) in zip(s[1:], s[:-1]) if v > u]
 
-    def during_steal(self, times_ns: list[int], window_s: float = 0.015) -> int:
+    def near_steal(self, t: int, window_s: float = 0.015) -> bool:
         import bisect
-        steps = self.steps()
+        steps = self._steps if hasattr(self, "_steps") else self.steps()
+        self._steps = steps
         w = int(window_s * 1e9)
-        n = 0
-        for t in times_ns:
-            i = bisect.bisect_left(steps, t - w)
-            if i < len(steps) and steps[i] <= t + w:
-                n += 1
-        return n
+        i = bisect.bisect_left(steps, t - w)
+        return i < len(steps) and steps[i] <= t + w
+
+
+def attribute(overrun_at: list, sim_spans: list, period_s: float, sampler: StealSampler) -> dict:
+    """Which of the kept overruns (controller: (wake ns, 1 = its thread not run)) had
+    the controller thread not run, the fake robot's thread not run within one period
+    of the tick (its stall spans: (start ns, end ns, not-run us)), either, or a step
+    of the VM's steal time within 15 ms."""
+    import bisect
+    p = int(period_s * 1e9)
+    spans = sorted((a, b) for a, b, _ in sim_spans)
+    starts = [a for a, _ in spans]
+    ctl = sim = either = steal = 0
+    for t, flag in overrun_at:
+        i = bisect.bisect_right(starts, t + p)
+        s_hit = any(b >= t - p for a, b in spans[max(0, i - 8):i])
+        ctl += bool(flag)
+        sim += s_hit
+        either += bool(flag) or s_hit
+        steal += sampler.near_steal(t)
+    return {"kept": len(overrun_at), "controller_not_run": ctl, "fake_robot_not_run": sim,
+            "either_not_run": either, "near_steal": steal}
 
 
 def _loadavg() -> str:
@@ -366,8 +390,12 @@ def run_once(rate: float, duration: float, work: Path, log: Path | None, quiet: 
         "overrun_pct": lp["overrun_pct"], "skipped_periods": lp["skipped_periods"],
         "late_wakeups": lp.get("late_wakeups", 0),
         "overruns_after_late_wakeup": lp.get("overruns_after_late_wakeup", 0),
-        "overruns_during_steal": sampler.during_steal(lp.get("overrun_at_ns", [])),
-        "overrun_times_kept": len(lp.get("overrun_at_ns", [])),
+        "attribution": attribute(lp.get("overrun_at_ns", []), stats.get("stall_spans", []),
+                                 1.0 / rate, sampler),
+        "sim_stalls": stats.get("stalls", 0), "sim_stall_ms": round(stats.get("stall_ms", 0.0), 1),
+        "descheduled_ticks": lp.get("descheduled_ticks", 0),
+        "overruns_while_descheduled": lp.get("overruns_while_descheduled", 0),
+        "overruns_thread_not_run": lp.get("overruns_thread_not_run", 0),
         "gc_runs": lp["gc_runs"], "slowest_ticks": lp["slowest_ticks"][:3],
         "final_state": summ["state"], "faults": summ["faults"],
         "fault_reason": summ["fault_reason"], "steps_completed": summ["steps_completed"],
@@ -394,6 +422,7 @@ def nominal_frames(rate: float) -> tuple[float, float]:
 
 def describe(r: dict) -> list[str]:
     b, c, lt = r["busy_us"], r["compute_us"], r["lateness_us"]
+    a = r["attribution"]
     fpt = r["frames_host_to_robot_per_tick"] + r["frames_robot_to_host_per_tick"]
     return [
         f"  rate {r['rate_hz']:g} Hz, {r['duration_s']:g} s, {r['ticks']} ticks "
@@ -404,10 +433,16 @@ def describe(r: dict) -> list[str]:
         f"    overruns {r['overruns']} ({r['overrun_pct']:.4f} %), periods skipped "
         f"{r['skipped_periods']}, gc runs {r['gc_runs']}",
         f"    of the overruns: {r['overruns_after_late_wakeup']} in ticks that slept and woke more "
-        f"than 500 us late ({r['late_wakeups']} such wake-ups: the loop thread, SCHED_FIFO on its "
-        f"own CPU, was not run); {r['overruns_during_steal']} of the first "
-        f"{r['overrun_times_kept']} within 15 ms of a rise of the VM's steal time (the host did "
-        f"not run it: {'/'.join(str(x) for x in r['steal_ms_per_cpu'])} ms per CPU in the run)",
+        f"than 500 us late ({r['late_wakeups']} such wake-ups), "
+        f"{r['overruns_while_descheduled']} in ticks whose thread got > 300 us less CPU time "
+        f"than wall time ({r['descheduled_ticks']} such ticks): the controller's loop thread "
+        f"(SCHED_FIFO, own CPU) was not run in {r['overruns_thread_not_run']};",
+        f"    of the first {a['kept']}: controller thread not run {a['controller_not_run']}, the "
+        f"fake robot's thread (SCHED_FIFO, own CPU) not run within a period "
+        f"{a['fake_robot_not_run']} ({r['sim_stalls']} stalls > 300 us, {r['sim_stall_ms']} ms in "
+        f"all), either {a['either_not_run']} -> {a['kept'] - a['either_not_run']} with both "
+        f"threads running; near a step of the VM's steal time {a['near_steal']} "
+        f"({'/'.join(str(x) for x in r['steal_ms_per_cpu'])} ms per CPU in the run)",
         f"    CAN frames per tick (received by the fake robot / sent by it, per SYNC step): "
         f"{r['frames_host_to_robot_per_tick']:.2f} host->robot + "
         f"{r['frames_robot_to_host_per_tick']:.2f} robot->host = {fpt:.2f} on 6 buses "

@@ -269,15 +269,21 @@ class Histogram:
 
 
 LATE_WAKEUP_US = 500.0   # a wake-up this late: the CPU was not given to the loop in time
+DESCHEDULED_US = 300.0   # a tick whose wall time exceeds its thread's CPU time by more: the
+#                          thread was not run in between (it does not block in real time)
 OVERRUN_TIMES = 1000     # wake-up times of the first overruns, in the summary (benchmarks
 #                          line them up with the machine's steal time)
 
 
 class LoopTimer:
-    """Per-tick statistics. ``late_wakeups`` / ``overruns_after_late_wakeup`` only
-    attribute: an overrun of a tick that already started more than
-    ``LATE_WAKEUP_US`` late (a SCHED_FIFO thread on its own CPU: the machine did not
-    run it -- on a VM, the host) is still an overrun."""
+    """Per-tick statistics. ``late_wakeups`` / ``overruns_after_late_wakeup`` and
+    ``descheduled`` / ``overruns_while_descheduled`` only attribute: an overrun of a
+    tick that started more than ``LATE_WAKEUP_US`` late after a real sleep, or whose
+    thread got more than ``DESCHEDULED_US`` less CPU time than wall time (the loop
+    thread does not block in real time: it busy-polls the drain and takes the GIL
+    back within the switch interval), was caused by the machine not running a
+    SCHED_FIFO thread on its own CPU -- on a VM, the host -- and is still an
+    overrun."""
 
     def __init__(self):
         self.busy = Histogram()        # wake-up .. end of the tick's work
@@ -287,7 +293,11 @@ class LoopTimer:
         self.skipped = 0               # whole periods skipped after an overrun
         self.late_wakeups = 0          # slept, and woke more than LATE_WAKEUP_US after the deadline
         self.late_overruns = 0         # overruns of those ticks (counted in overruns too)
-        self.overrun_at: list[int] = []   # CLOCK_MONOTONIC ns of the first OVERRUN_TIMES
+        self.descheduled = 0           # ticks whose thread was not run for > DESCHEDULED_US
+        self.descheduled_overruns = 0  # overruns of those ticks (counted in overruns too)
+        self.not_run_overruns = 0      # overruns of ticks late or descheduled (either, once)
+        self.overrun_at: list[tuple[int, int]] = []   # first OVERRUN_TIMES: (CLOCK_MONOTONIC
+        #                                               ns of the wake-up, 1 = thread not run)
         self.gc_runs = 0
         self.ticks = 0
         self.worst: list[tuple[float, int]] = []   # (busy us, tick) of the slowest ticks
@@ -312,6 +322,9 @@ class LoopTimer:
                 "overrun_pct": round(100.0 * self.overruns / self.ticks, 4) if self.ticks else 0.0,
                 "late_wakeups": self.late_wakeups, "late_wakeup_us": LATE_WAKEUP_US,
                 "overruns_after_late_wakeup": self.late_overruns,
+                "descheduled_ticks": self.descheduled, "descheduled_us": DESCHEDULED_US,
+                "overruns_while_descheduled": self.descheduled_overruns,
+                "overruns_thread_not_run": self.not_run_overruns,
                 "overrun_at_ns": self.overrun_at,
                 "skipped_periods": self.skipped, "gc_runs": self.gc_runs,
                 "slowest_ticks": [{"tick": k, "busy_us": b} for b, k in self.worst]}
@@ -333,6 +346,7 @@ class _Timespec(ctypes.Structure):
 
 CLOCK_MONOTONIC, TIMER_ABSTIME = 1, 1
 LATE_WAKEUP_NS = int(LATE_WAKEUP_US * 1000)
+DESCHEDULED_NS = int(DESCHEDULED_US * 1000)
 
 
 class AbsoluteSleeper:
@@ -774,6 +788,7 @@ class ControllerProcess:
         gc_slack = int(rt.gc_slack_us * 1000)
         every = rt.gc_every_ticks
         now_ns = time.monotonic_ns
+        cpu_ns = time.thread_time_ns
         t0 = now_ns() + period
         deadline = t0
         running = True
@@ -782,12 +797,14 @@ class ControllerProcess:
             slept = deadline > now_ns()       # (else the last tick ended after this deadline)
             sleeper.sleep_until(deadline)
             wake = now_ns()
+            cpu0 = cpu_ns()
             late = wake - deadline
             # controller time is the deadline's, so skipped periods advance it too
             self.tick_index = (deadline - t0) // period
             running = self.tick()
             end = now_ns()
             busy = end - wake
+            off_cpu = busy - (cpu_ns() - cpu0)
             deadline += period
             if self._untimed:                           # the warm-up tick: re-anchor
                 self._untimed = False
@@ -801,12 +818,19 @@ class ControllerProcess:
             late_start = slept and late > LATE_WAKEUP_NS
             if late_start:
                 timer.late_wakeups += 1
+            descheduled = off_cpu > DESCHEDULED_NS
+            if descheduled:
+                timer.descheduled += 1
             if end > deadline:
                 timer.overruns += 1
                 if len(timer.overrun_at) < OVERRUN_TIMES:
-                    timer.overrun_at.append(wake)
+                    timer.overrun_at.append((wake, int(late_start or descheduled)))
                 if late_start:
                     timer.late_overruns += 1
+                if descheduled:
+                    timer.descheduled_overruns += 1
+                if late_start or descheduled:
+                    timer.not_run_overruns += 1
                 if end > deadline + period:             # whole periods lost: skip them
                     n = (end - deadline) // period
                     deadline += n * period

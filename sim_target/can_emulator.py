@@ -15,7 +15,15 @@ Clocks:
   the result does not depend on how the buses interleave). If a SYNC goes missing on
   a bus, the step happens after ``sync_gather_ms`` anyway.
 - ``realtime``: free-running physics paced by the wall clock (``run_realtime``);
-  frames take effect on receipt; devices sample and reply on their bus's SYNC.
+  frames take effect on receipt; devices sample and reply on their bus's SYNC. The
+  loop keeps physics out of the way of the SYNC it expects (one period after the
+  last), has the reply sampled and encoded just before it (``_prepare``: the same
+  bytes as sampling at the SYNC), busy-polls the buses around it, reads the buses
+  round robin, runs without automatic GC, and records the stretches in which its
+  thread was not run (``stats.stalls``).
+
+Bus I/O goes through ``drivers.frame_io`` (python-can's bytes on udp_multicast, the
+devices' own feedback echoes dropped by a socket filter in the kernel).
 
 Motor drivers: mode requests, impedance command, watchdog (no valid command for
 ``watchdog_ms`` in IMPEDANCE => DAMPING with fault TIMEOUT, latched until
@@ -168,9 +176,16 @@ class EmulatorStats:
     gc_runs: int = 0                 # realtime: generation-0 collections in the slack
     physics_skipped_s: float = 0.0   # realtime: wall time the process lost (> 20 ms behind)
     #                                  that physics did not simulate
+    stalls: int = 0                  # realtime: stretches between two waits in which the
+    stall_ms: float = 0.0            # thread got > STALL_US less CPU than wall time (not run)
+    stall_spans: list = field(default_factory=list)   # first STALL_SPANS (start ns, end ns,
+    #                                  CLOCK_MONOTONIC, not-run us)
     gather_timeouts: int = 0
     send_errors: int = 0
 
+
+STALL_US = 300.0     # realtime: a stretch of work whose wall time exceeds its CPU time by more
+STALL_SPANS = 2000   # stall spans kept in the statistics (benchmarks line them up)
 
 # ----------------------------------------------------------------- devices
 _FB_MODE_MASK = int(p.FbStatus.MODE_MASK)
@@ -924,6 +939,24 @@ class CanEmulator:
         next_t = t0
         next_gc = t0 + gc_every
         max_lag = max(0.02, 10 * dt)
+        mono, cpu = time.monotonic_ns, time.thread_time_ns
+        seg = [mono(), cpu()]
+        stall_ns = int(STALL_US * 1000)
+        stats = self.stats
+
+        def wait(timeout: float) -> None:
+            """``_wait``, and the stretch since the last one checked for a stall: this
+            thread (SCHED_FIFO on its own CPU, not blocking in between) not run."""
+            w, c = mono(), cpu()
+            gap = (w - seg[0]) - (c - seg[1])
+            if gap > stall_ns:
+                stats.stalls += 1
+                stats.stall_ms += gap * 1e-6
+                if len(stats.stall_spans) < STALL_SPANS:
+                    stats.stall_spans.append((seg[0], w, round(gap * 1e-3)))
+            self._wait(timeout)
+            seg[0], seg[1] = mono(), cpu()
+
         while not should_stop():
             now = wall()
             if duration_s and now - t0 >= duration_s:
@@ -938,7 +971,7 @@ class CanEmulator:
             if now >= next_t:
                 if soon:
                     if spin <= 0.0:          # the SYNC first; the step right after it
-                        self._wait(expect + hold - now)
+                        wait(expect + hold - now)
                     continue
                 self._invalidate()           # the plant moves: a prepared sample is old
                 self.plant.set_commands(self._effective_commands(now))
@@ -971,7 +1004,7 @@ class CanEmulator:
             wake = next_t
             if expect is not None and spin > 0.0 and now < expect - spin:
                 wake = min(wake, expect - spin)
-            self._wait(wake - wall())
+            wait(wake - wall())
 
     def _prepare_if_needed(self) -> None:
         c = ((self._pending_counter or 0) + 1) & 0xFF

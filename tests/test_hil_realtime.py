@@ -248,3 +248,27 @@ def test_shutdown_is_bounded_in_wall_time_when_the_robot_is_gone():
     assert proc.sm.state is State.EXIT
     assert "wall time" in proc.sm.transitions[-1].reason
     assert took < proc._shutdown_wall_limit + 1.0
+
+
+class BlockingRobot(MemoryRobot):
+    """Slow ticks that block (off the CPU) instead of busy-waiting: what the loop
+    thread looks like when the machine does not run it."""
+
+    def read(self, t):
+        if self.k in self.slow_ticks:
+            time.sleep(self.slow_s)
+        self.k += 1
+        return self.s
+
+
+def test_overruns_of_ticks_whose_thread_was_not_run_are_attributed_not_hidden():
+    proc = make(BlockingRobot(slow_ticks=range(40, 45), slow_s=0.0055))
+    proc.run(max_ticks=100)
+    proc.close()
+    s = proc.summary()["loop"]
+    assert s["overruns"] >= 5                          # still overruns
+    assert s["descheduled_ticks"] >= 5 and s["overruns_while_descheduled"] >= 5
+    assert s["overruns_thread_not_run"] >= 5
+    flagged = [f for _, f in s["overrun_at_ns"]]
+    assert len(flagged) == s["overruns"] and sum(flagged) >= 5
+    assert s["overruns_thread_not_run"] <= s["overruns"]

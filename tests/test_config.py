@@ -27,8 +27,8 @@ def test_default_config_loads():
     (lambda s: s.replace("com_height = 0.90", 'com_height = "tall"'), "com_height"),
     (lambda s: re.sub(r"(?m)^kf = .*$", "", s), "missing field kf"),
     (lambda s: s.replace("[gait]", "[gait]\nbogus = 1"), "gait.bogus"),
-    (lambda s: s.replace("step_time = 0.7", "step_time = nan"), "gait.step_time"),
-    (lambda s: s.replace("dsp_time = 0.1", "dsp_time = 0.9"), "dsp_time"),
+    (lambda s: re.sub(r"(?m)^step_time = [0-9.]+", "step_time = nan", s), "gait.step_time"),
+    (lambda s: re.sub(r"(?m)^dsp_time = [0-9.]+", "dsp_time = 0.9", s), "dsp_time"),
 ])
 def test_bad_config_names_the_field(tmp_path, edit, needle):
     with pytest.raises(ConfigError, match=re.escape(needle)):

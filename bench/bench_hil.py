@@ -275,24 +275,39 @@ class StealSampler:
 
 
 def attribute(overrun_at: list, sim_spans: list, period_s: float, sampler: StealSampler) -> dict:
-    """Which of the kept overruns (controller: (wake ns, 1 = its thread not run)) had
-    the controller thread not run, the fake robot's thread not run within one period
-    of the tick (its stall spans: (start ns, end ns, not-run us)), either, or a step
-    of the VM's steal time within 15 ms."""
+    """Attribution of the kept overruns (controller: (wake ns, flags: 1 = its thread
+    not run, 2 = a follow-on: started at once, late, because the tick before ended
+    after this one's deadline)). A *root* overrun is one that is not a follow-on; a
+    machine root had the controller thread not run, or the fake robot's thread not
+    run within one period of the tick (its stall spans: (start ns, end ns, us));
+    follow-ons are counted with the root of their chain. Also: near a step of the
+    VM's steal time (within 15 ms)."""
     import bisect
     p = int(period_s * 1e9)
     spans = sorted((a, b) for a, b, _ in sim_spans)
     starts = [a for a, _ in spans]
-    ctl = sim = either = steal = 0
+    roots = ctl = sim = machine = machine_chain = followons = steal = 0
+    chain_machine = False
     for t, flag in overrun_at:
         i = bisect.bisect_right(starts, t + p)
         s_hit = any(b >= t - p for a, b in spans[max(0, i - 8):i])
-        ctl += bool(flag)
-        sim += s_hit
-        either += bool(flag) or s_hit
+        not_run = bool(flag & 1) or s_hit
         steal += sampler.near_steal(t)
-    return {"kept": len(overrun_at), "controller_not_run": ctl, "fake_robot_not_run": sim,
-            "either_not_run": either, "near_steal": steal}
+        if flag & 2:
+            followons += 1
+            if chain_machine or not_run:
+                machine_chain += 1
+                chain_machine = True
+            continue
+        roots += 1
+        ctl += bool(flag & 1)
+        sim += s_hit
+        machine += not_run
+        chain_machine = not_run
+    return {"kept": len(overrun_at), "roots": roots, "followons": followons,
+            "roots_controller_not_run": ctl, "roots_fake_robot_not_run": sim,
+            "roots_machine": machine, "followons_of_machine": machine_chain,
+            "own": len(overrun_at) - machine - machine_chain, "near_steal": steal}
 
 
 def _loadavg() -> str:
@@ -437,11 +452,14 @@ def describe(r: dict) -> list[str]:
         f"{r['overruns_while_descheduled']} in ticks whose thread got > 300 us less CPU time "
         f"than wall time ({r['descheduled_ticks']} such ticks): the controller's loop thread "
         f"(SCHED_FIFO, own CPU) was not run in {r['overruns_thread_not_run']};",
-        f"    of the first {a['kept']}: controller thread not run {a['controller_not_run']}, the "
-        f"fake robot's thread (SCHED_FIFO, own CPU) not run within a period "
-        f"{a['fake_robot_not_run']} ({r['sim_stalls']} stalls > 300 us, {r['sim_stall_ms']} ms in "
-        f"all), either {a['either_not_run']} -> {a['kept'] - a['either_not_run']} with both "
-        f"threads running; near a step of the VM's steal time {a['near_steal']} "
+        f"    of the first {a['kept']}: {a['roots']} roots, {a['followons']} follow-ons (started "
+        f"late because the tick before overran); roots with the controller thread not run "
+        f"{a['roots_controller_not_run']}, with the fake robot's thread (SCHED_FIFO, own CPU) "
+        f"not run within a period {a['roots_fake_robot_not_run']} ({r['sim_stalls']} stalls "
+        f"> 300 us, {r['sim_stall_ms']} ms in all), either {a['roots_machine']}, plus "
+        f"{a['followons_of_machine']} follow-ons of those: machine {a['kept'] - a['own']}, "
+        f"both threads running {a['own']} ({100.0 * a['own'] / max(1, r['ticks']):.3f} % of the "
+        f"ticks); near a step of the VM's steal time {a['near_steal']} "
         f"({'/'.join(str(x) for x in r['steal_ms_per_cpu'])} ms per CPU in the run)",
         f"    CAN frames per tick (received by the fake robot / sent by it, per SYNC step): "
         f"{r['frames_host_to_robot_per_tick']:.2f} host->robot + "

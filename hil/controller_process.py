@@ -297,7 +297,8 @@ class LoopTimer:
         self.descheduled_overruns = 0  # overruns of those ticks (counted in overruns too)
         self.not_run_overruns = 0      # overruns of ticks late or descheduled (either, once)
         self.overrun_at: list[tuple[int, int]] = []   # first OVERRUN_TIMES: (CLOCK_MONOTONIC
-        #                                               ns of the wake-up, 1 = thread not run)
+        #   ns of the wake-up, flags: 1 = thread not run, 2 = started at once because the
+        #   tick before ended after this one's deadline: a follow-on of that overrun)
         self.gc_runs = 0
         self.ticks = 0
         self.worst: list[tuple[float, int]] = []   # (busy us, tick) of the slowest ticks
@@ -824,7 +825,8 @@ class ControllerProcess:
             if end > deadline:
                 timer.overruns += 1
                 if len(timer.overrun_at) < OVERRUN_TIMES:
-                    timer.overrun_at.append((wake, int(late_start or descheduled)))
+                    timer.overrun_at.append((wake, int(late_start or descheduled)
+                                             | (2 if not slept else 0)))
                 if late_start:
                     timer.late_overruns += 1
                 if descheduled:

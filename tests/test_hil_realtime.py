@@ -270,5 +270,5 @@ def test_overruns_of_ticks_whose_thread_was_not_run_are_attributed_not_hidden():
     assert s["descheduled_ticks"] >= 5 and s["overruns_while_descheduled"] >= 5
     assert s["overruns_thread_not_run"] >= 5
     flagged = [f for _, f in s["overrun_at_ns"]]
-    assert len(flagged) == s["overruns"] and sum(flagged) >= 5
+    assert len(flagged) == s["overruns"] and sum(f & 1 for f in flagged) >= 5
     assert s["overruns_thread_not_run"] <= s["overruns"]

@@ -177,7 +177,8 @@ def write_configs(rate: float, work: Path, url: str) -> tuple[Path, Path]:
     of the repository's files with the rates changed (core, loop, fake robot). Above
     500 Hz the real-time windows set for the 2 ms period shrink with the period
     (factor 500 / rate): the loop's pre-deadline spin, its receive deadline and
-    drain spin, the fake robot's SYNC guard / hold / spin."""
+    drain spin, the fake robot's SYNC guard / hold / spin; the safety limits counted
+    in ticks keep their time (stale_ticks: 20 ms, torque_saturation_ticks: 0.5 s)."""
     work.mkdir(parents=True, exist_ok=True)
     r = repr(float(rate))
     ctl_core = CONFIG / "controller.toml"
@@ -196,6 +197,11 @@ def write_configs(rate: float, work: Path, url: str) -> tuple[Path, Path]:
             if m is None:
                 raise RuntimeError(f"controller_process.toml: no '{key} = ...' line to scale")
             proc = proc[:m.start(1)] + repr(round(float(m.group(1)) * f, 4)) + proc[m.end(1):]
+        for key in ("stale_ticks", "torque_saturation_ticks"):   # same time, more ticks
+            m = re.search(rf"(?m)^{key} = ([0-9]+)", proc)
+            if m is None:
+                raise RuntimeError(f"controller_process.toml: no '{key} = ...' line to scale")
+            proc = proc[:m.start(1)] + str(round(int(m.group(1)) / f)) + proc[m.end(1):]
     proc = proc.replace('controller = "controller.toml"', f'controller = "{ctl_core}"')
     proc = proc.replace('buses = "buses.toml"', f'buses = "{CONFIG / "buses.toml"}"')
     proc_path = work / "controller_process.toml"
@@ -408,6 +414,8 @@ def run_once(rate: float, duration: float, work: Path, log: Path | None, quiet: 
         "attribution": attribute(lp.get("overrun_at_ns", []), stats.get("stall_spans", []),
                                  1.0 / rate, sampler),
         "sim_stalls": stats.get("stalls", 0), "sim_stall_ms": round(stats.get("stall_ms", 0.0), 1),
+        "sim_stalls_preempted_in_guest": stats.get("stalls_preempted_in_guest", 0),
+        "ticks_preempted_in_guest": lp.get("ticks_preempted_in_guest", 0),
         "descheduled_ticks": lp.get("descheduled_ticks", 0),
         "overruns_while_descheduled": lp.get("overruns_while_descheduled", 0),
         "overruns_thread_not_run": lp.get("overruns_thread_not_run", 0),
@@ -460,7 +468,10 @@ def describe(r: dict) -> list[str]:
         f"{a['followons_of_machine']} follow-ons of those: machine {a['kept'] - a['own']}, "
         f"both threads running {a['own']} ({100.0 * a['own'] / max(1, r['ticks']):.3f} % of the "
         f"ticks); near a step of the VM's steal time {a['near_steal']} "
-        f"({'/'.join(str(x) for x in r['steal_ms_per_cpu'])} ms per CPU in the run)",
+        f"({'/'.join(str(x) for x in r['steal_ms_per_cpu'])} ms per CPU in the run); "
+        f"preempted by the guest kernel itself (RT throttling, a higher priority): controller "
+        f"{r['ticks_preempted_in_guest']} ticks, fake robot {r['sim_stalls_preempted_in_guest']} "
+        f"of its stalls",
         f"    CAN frames per tick (received by the fake robot / sent by it, per SYNC step): "
         f"{r['frames_host_to_robot_per_tick']:.2f} host->robot + "
         f"{r['frames_robot_to_host_per_tick']:.2f} robot->host = {fpt:.2f} on 6 buses "

@@ -296,6 +296,9 @@ class LoopTimer:
         self.descheduled = 0           # ticks whose thread was not run for > DESCHEDULED_US
         self.descheduled_overruns = 0  # overruns of those ticks (counted in overruns too)
         self.not_run_overruns = 0      # overruns of ticks late or descheduled (either, once)
+        self.preempted = 0             # ticks in which the guest kernel preempted the thread
+        #                                (involuntary switches: RT throttling, a higher
+        #                                priority); a host stall does not show here
         self.overrun_at: list[tuple[int, int]] = []   # first OVERRUN_TIMES: (CLOCK_MONOTONIC
         #   ns of the wake-up, flags: 1 = thread not run, 2 = started at once because the
         #   tick before ended after this one's deadline: a follow-on of that overrun)
@@ -326,6 +329,7 @@ class LoopTimer:
                 "descheduled_ticks": self.descheduled, "descheduled_us": DESCHEDULED_US,
                 "overruns_while_descheduled": self.descheduled_overruns,
                 "overruns_thread_not_run": self.not_run_overruns,
+                "ticks_preempted_in_guest": self.preempted,
                 "overrun_at_ns": self.overrun_at,
                 "skipped_periods": self.skipped, "gc_runs": self.gc_runs,
                 "slowest_ticks": [{"tick": k, "busy_us": b} for b, k in self.worst]}
@@ -790,6 +794,9 @@ class ControllerProcess:
         every = rt.gc_every_ticks
         now_ns = time.monotonic_ns
         cpu_ns = time.thread_time_ns
+        import resource
+        rusage, RUSAGE_THREAD = resource.getrusage, resource.RUSAGE_THREAD
+        last_nivcsw = rusage(RUSAGE_THREAD).ru_nivcsw
         t0 = now_ns() + period
         deadline = t0
         running = True
@@ -806,6 +813,10 @@ class ControllerProcess:
             end = now_ns()
             busy = end - wake
             off_cpu = busy - (cpu_ns() - cpu0)
+            nivcsw = rusage(RUSAGE_THREAD).ru_nivcsw
+            if nivcsw != last_nivcsw:
+                timer.preempted += 1
+                last_nivcsw = nivcsw
             deadline += period
             if self._untimed:                           # the warm-up tick: re-anchor
                 self._untimed = False

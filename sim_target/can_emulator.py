@@ -180,6 +180,9 @@ class EmulatorStats:
     stall_ms: float = 0.0            # thread got > STALL_US less CPU than wall time (not run)
     stall_spans: list = field(default_factory=list)   # first STALL_SPANS (start ns, end ns,
     #                                  CLOCK_MONOTONIC, not-run us)
+    stalls_preempted_in_guest: int = 0   # of the stalls: with an involuntary switch of the
+    #                                  thread (the guest kernel, e.g. RT throttling; the
+    #                                  host stopping the VM does not show)
     gather_timeouts: int = 0
     send_errors: int = 0
 
@@ -940,6 +943,9 @@ class CanEmulator:
         next_gc = t0 + gc_every
         max_lag = max(0.02, 10 * dt)
         mono, cpu = time.monotonic_ns, time.thread_time_ns
+        import resource
+        rusage, RUSAGE_THREAD = resource.getrusage, resource.RUSAGE_THREAD
+        nivcsw = [rusage(RUSAGE_THREAD).ru_nivcsw]
         seg = [mono(), cpu()]
         stall_ns = int(STALL_US * 1000)
         stats = self.stats
@@ -952,6 +958,10 @@ class CanEmulator:
             if gap > stall_ns:
                 stats.stalls += 1
                 stats.stall_ms += gap * 1e-6
+                n = rusage(RUSAGE_THREAD).ru_nivcsw
+                if n != nivcsw[0]:           # preempted by the guest kernel itself
+                    stats.stalls_preempted_in_guest += 1
+                nivcsw[0] = n
                 if len(stats.stall_spans) < STALL_SPANS:
                     stats.stall_spans.append((seg[0], w, round(gap * 1e-3)))
             self._wait(timeout)

@@ -253,7 +253,7 @@ def run_push(direction: str, impulse: float, push_duration: float = 0.1, phase: 
         swing_side = LEFT if inward else RIGHT
     else:
         swing_side = RIGHT   # sagittal: push during a right swing (left stance)
-    state = {"t_ssp": None, "k": None, "recover_t": None, "push_step": None}
+    state = {"t_ssp": None, "k": None, "recover_t": None, "push_step": None, "ssp_len": None, "open": None}
     warmup = 4
 
     def tick(run: Run, loop):
@@ -268,11 +268,20 @@ def run_push(direction: str, impulse: float, push_duration: float = 0.1, phase: 
                 state["recover_t"] = (loop.t, c.steps_completed)
             return
         seg = c.plan.segments[c.k]
-        if seg.phase != Phase.STEP or c.k < warmup or seg.swing != swing_side or tm.support == 0:
+        in_ssp = seg.phase == Phase.STEP and tm.support != 0 and seg.swing == swing_side
+        # the single supports of this swing side as they really last (a touchdown comes
+        # before the planned time when the foot meets the ground early): the phase is a
+        # fraction of the last one measured, not of the plan's
+        if in_ssp and state["open"] is None:
+            state["open"] = (c.k, loop.t)
+        elif not in_ssp and state["open"] is not None:
+            state["ssp_len"] = loop.t - state["open"][1]
+            state["open"] = None
+        if not in_ssp or c.k < warmup or state["ssp_len"] is None:
             return
         if state["k"] != c.k:
             state["k"], state["t_ssp"] = c.k, loop.t
-        if loop.t >= state["t_ssp"] + phase * seg.ssp_time:
+        if loop.t >= state["t_ssp"] + phase * state["ssp_len"]:
             _apply_push(run, impulse, direction, push_duration, loop.t)
             state["push_step"] = c.steps_completed
 

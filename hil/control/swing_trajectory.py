@@ -35,6 +35,7 @@ class SwingTrajectory:
                  far_m: float = 0.06, min_descent_s: float = 0.15, lift_s: float = 0.0):
         self.height, self.depth, self.frac = height, landing_depth, descent_fraction
         self.far, self.min_descent = far_m, min_descent_s
+        self.min_up = 0.08      # s, shortest horizon of the rise to the clearance height
         self.lift = lift_s
         self.freeze, self.late_speed, self.min_T = freeze_s, late_descent_speed, min_plan_time
         self.state = [[0.0, 0.0, 0.0] for _ in range(3)]  # per axis (p, v, a)
@@ -82,7 +83,11 @@ class SwingTrajectory:
             far = retargeted > self.far and abs(target[0] - st[0][0]) + abs(target[1] - st[1][0]) > self.far
             if rem > descent or (far and rem > self.min_descent):
                 # stay up while the foot is still far from a (re)targeted landing point
-                up = max(rem - descent, self.min_T) if rem > descent else self.min_T
+                # (horizon: to the start of the descent; while held up for a far target,
+                # to `min_descent` before touchdown, never shorter than `min_up`: a horizon
+                # of a few ms re-planned every tick would fling the foot up)
+                up = rem - descent if rem > descent else rem - self.min_descent
+                up = max(up, self.min_up)
                 coef.append(_quintic(st[2][0], st[2][1], st[2][2], z_top, up))
                 self._z_until = up
             else:

@@ -88,3 +88,17 @@ def test_terrain_with_low_blocks_survives_deterministically():
     assert a.extra["blocks"] > 0 and a.distance_m > 1.0
     b = run_terrain(0.005, 10, 0.15, opts=ScenarioOptions(seed=2))
     assert a.to_json() | {"wall_time_s": 0} == b.to_json() | {"wall_time_s": 0}
+
+
+def test_push_phase_is_a_fraction_of_the_real_single_support():
+    # touchdown comes before the planned time (the foot meets the ground early): a push
+    # late in single support must still be applied, in that single support
+    r = run_push("forward", 15.0, phase=0.95, opts=ScenarioOptions())
+    assert r.extra["pushed"] and r.survived, r.reason
+
+
+def test_small_lateral_push_just_after_lift_off_survives():
+    # a shortened step with a far lateral retarget right after lift-off once flung the
+    # swing foot up and lifted the stance foot (fell at 15 Ns)
+    r = run_push("left", 15.0, phase=0.05, opts=ScenarioOptions())
+    assert r.survived, r.reason

@@ -1,0 +1,64 @@
+"""Swing-foot trajectory: lift, travel, land; retargeting; late touchdown."""
+import numpy as np
+
+from hil.control.swing_trajectory import SwingTrajectory
+
+DT = 0.002
+H = 0.05
+
+
+def _fly(sw, t0, T, target, ground=0.0, retarget=None, late_after=None, n=None):
+    """Run the trajectory tick by tick; `retarget(t)` may return a new (target, T_end)."""
+    t, t_td = t0, t0 + T
+    out = []
+    for i in range(n or int(round(T / DT))):
+        if retarget is not None:
+            r = retarget(t)
+            if r is not None:
+                target, t_td = r
+        late = late_after is not None and t >= late_after
+        out.append(sw.update(t, target, ground, t_td, DT, retargeted=0.0, late=late))
+        t += DT
+    return np.array(out)
+
+
+def test_nominal_swing_lands_on_target_with_zero_velocity_and_clears_the_ground():
+    sw = SwingTrajectory(H, landing_depth=0.01, lift_s=0.06)
+    sw.start(0.0, (0.0, 0.1, 0.0), 0.6)
+    p = _fly(sw, 0.0, 0.6, (0.3, 0.1))
+    assert np.allclose(p[-1, :2], (0.3, 0.1), atol=1e-6)
+    assert p[:, 2].max() == np.clip(p[:, 2].max(), H - 0.002, H + 0.002)
+    assert abs(p[-1, 2] - (-0.01)) < 1e-6                   # reaches down below the ground
+    v = np.diff(p, axis=0) / DT
+    assert np.abs(v[-1]).max() < 0.05                      # lands softly
+    # no velocity jumps: per-tick change of velocity bounded (smooth quintics)
+    assert np.abs(np.diff(v, axis=0)).max() < 0.2
+    # the foot rises before it travels (lift_s)
+    assert np.abs(p[: int(0.05 / DT), 0]).max() < 1e-9
+
+
+def test_retargeting_mid_swing_keeps_the_velocity_continuous():
+    sw = SwingTrajectory(H, landing_depth=0.01)
+    sw.start(0.0, (0.0, 0.1, 0.0), 0.6)
+    p = _fly(sw, 0.0, 0.6, (0.2, 0.1), retarget=lambda t: ((0.2, 0.3), 0.6) if t >= 0.25 else None)
+    assert np.allclose(p[-1, :2], (0.2, 0.3), atol=1e-6)
+    v = np.diff(p, axis=0) / DT
+    assert np.abs(np.diff(v, axis=0)).max() < 0.3
+
+
+def test_late_touchdown_keeps_reaching_down_until_contact():
+    sw = SwingTrajectory(H, landing_depth=0.01, late_descent_speed=0.1)
+    sw.start(0.0, (0.0, 0.1, 0.0), 0.6)
+    p = _fly(sw, 0.0, 0.6, (0.2, 0.1))
+    z_end = p[-1, 2]
+    # past the planned touchdown the caller holds the timeline (touchdown stays just
+    # ahead of now) and says `late`: the foot must keep going down at the late speed
+    t = 0.6
+    zs = []
+    for i in range(100):
+        zs.append(sw.update(t, (0.2, 0.1), 0.0, t + DT, DT, late=True)[2])
+        t += DT
+    zs = np.array(zs)
+    assert np.all(np.diff(zs) < 0) or zs[-1] == -0.06
+    assert zs[49] == np.clip(zs[49], z_end - 0.1 * 0.1 - 1e-6, z_end - 0.1 * 0.1 + 1e-6)
+    assert zs.min() >= -0.06 - 1e-12                         # bounded below the ground

@@ -521,12 +521,7 @@ def main(argv: list[str] | None = None) -> int:
     if any(not 50 <= r <= 2000 for r in rates):
         raise SystemExit("--rates must be within 50..2000 Hz (the loop's limits)")
     if not netns.inside():
-        why = netns.unavailable_reason()
-        if why:
-            print(f"bench_hil: error: {why}", file=sys.stderr)
-            return netns.EXIT_UNAVAILABLE
-        sys.stdout.flush()
-        os.execvp("unshare", netns.wrap([sys.executable, str(Path(__file__).resolve()), *argv]))
+        return netns.exec_inside([sys.executable, str(Path(__file__).resolve()), *argv], "bench_hil")
     work = Path(a.workdir) if a.workdir else Path(tempfile.mkdtemp(prefix="bench_hil_"))
     t0 = time.monotonic()
     print(f"bench_hil: controller + fake robot in real time, private network namespace, "

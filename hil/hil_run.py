@@ -286,13 +286,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
     _check(a)
     if not netns.inside():
-        why = netns.unavailable_reason()
-        if why:
-            print(f"hil run: error: {why}", file=sys.stderr)
-            return netns.EXIT_UNAVAILABLE
-        sys.stdout.flush()
         # re-execute inside a private namespace (exec: signals and status pass through)
-        os.execvp("unshare", netns.wrap([sys.executable, "-m", "hil.hil_run", *argv]))
+        return netns.exec_inside([sys.executable, "-m", "hil.hil_run", *argv], "hil run")
     try:
         res = run(a)
     except RunError as e:

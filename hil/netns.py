@@ -73,6 +73,20 @@ def wrap(argv: Sequence[str], user_ns: bool | None = None) -> list[str]:
             *argv]
 
 
+def exec_inside(argv: Sequence[str], who: str) -> int:
+    """Replace this process by ``argv`` run inside a fresh private namespace (signals and
+    exit status pass through). Returns EXIT_UNAVAILABLE, with the reason on stderr
+    prefixed by ``who``, when a namespace cannot be made here."""
+    why = unavailable_reason()
+    if why:
+        print(f"{who}: error: {why}", file=sys.stderr)
+        return EXIT_UNAVAILABLE
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os.execvp("unshare", wrap(argv))
+    return 0  # pragma: no cover - exec does not return
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if args and args[0] == "--":
@@ -80,14 +94,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args or args[0] in ("-h", "--help"):
         print("usage: hil netns -- CMD [ARGS...]\n\n" + __doc__.split("\n\n", 1)[1].strip())
         return 0 if args else 2
-    why = unavailable_reason()
-    if why:
-        print(f"hil netns: error: {why}", file=sys.stderr)
-        return EXIT_UNAVAILABLE
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os.execvp("unshare", wrap(args))
-    return 0  # pragma: no cover - exec does not return
+    return exec_inside(args, "hil netns")
 
 
 if __name__ == "__main__":   # python -m hil.netns -- CMD ...

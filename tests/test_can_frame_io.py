@@ -135,15 +135,21 @@ ROUND_TRIP = textwrap.dedent(r'''
 ''')
 
 
-def test_udp_multicast_io_round_trip_in_private_netns(tmp_path):
+def _run_script_in_netns(tmp_path, name: str, body: str) -> dict:
+    """Run `body` (which reads the bus config from `sys_argv_buses`) in a private
+    network namespace; its last stdout line is a JSON result."""
     reason = _netns_available()
     if reason:
         pytest.skip(reason)
-    script = tmp_path / "rt.py"
-    script.write_text(f"sys_argv_buses = {str(ROOT / 'config' / 'buses.toml')!r}\n" + ROUND_TRIP)
+    script = tmp_path / name
+    script.write_text(f"sys_argv_buses = {str(ROOT / 'config' / 'buses.toml')!r}\n" + body)
     r = _run_in_netns([sys.executable, str(script)], timeout=60)
     assert r.returncode == 0, r.stderr
-    res = json.loads(r.stdout.strip().splitlines()[-1])
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_udp_multicast_io_round_trip_in_private_netns(tmp_path):
+    res = _run_script_in_netns(tmp_path, "rt.py", ROUND_TRIP)
     assert res["kind"] == "UdpMulticastIO"
     assert res["pc_recv"] == [0x401, list(range(8)), False, False]
     assert res["own_echo"] == [0x401, list(range(8)), 0]
@@ -205,14 +211,7 @@ FILTER = textwrap.dedent(r'''
 
 
 def test_echo_filter_drops_only_the_own_direction_in_private_netns(tmp_path):
-    reason = _netns_available()
-    if reason:
-        pytest.skip(reason)
-    script = tmp_path / "flt.py"
-    script.write_text(f"sys_argv_buses = {str(ROOT / 'config' / 'buses.toml')!r}\n" + FILTER)
-    r = _run_in_netns([sys.executable, str(script)], timeout=60)
-    assert r.returncode == 0, r.stderr
-    res = json.loads(r.stdout.strip().splitlines()[-1])
+    res = _run_script_in_netns(tmp_path, "flt.py", FILTER)
     assert res["kernel"] == [True, True]
     host_ids = [0x000, 0x001, 0x07F, 0x080, 0x0FF, 0x100, 0x212, 0x3FF]
     dev_ids = [0x400, 0x401, 0x4FF, 0x512, 0x7FF]

@@ -25,6 +25,7 @@ LIMITS = {
     "fdc_gain": (0.0, 0.01),
     "landing_tilt": (0.0, 0.5),
     "landing_travel_m": (0.0, 1.0),
+    "touchdown_blend_s": (0.0, 0.5),
     "landing_cop_range": (0.0, 0.1),
     "cps_resync_error": (0.0, 1.0),
     "fdc_time_constant": (0.05, 100.0),

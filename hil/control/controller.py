@@ -114,6 +114,8 @@ class WalkingController:
         self._touchdown = False
         self._step_base = None
         self._late = 0.0
+        self._td_blend = None
+        self._fc_raw = [feet[0], feet[1]]
         self._dz = 0.0
         self._fdc_leak = math.exp(-self.dt / self.p.fdc_time_constant)
         self.initialized = True
@@ -175,8 +177,12 @@ class WalkingController:
                 # a swing foot brushing the ground on its way to a far retargeted landing
                 # point has not landed (it is still travelling there)
                 travelling = math.hypot(seg.target[0] - fc[0], seg.target[1] - fc[1]) > p.landing_travel_m
-                if est.contact[sw] and elapsed > 0.5 * seg.ssp_time and fc[2] < self._lift_z + 0.5 * p.swing_height \
-                        and not travelling:
+                # low: commanded *or* measured (a foot that meets the ground early - a block,
+                # a body pitched forward after a push - is loaded while its command is
+                # still centimetres up; waiting for the command to come down would keep
+                # the stiff leg pressing it into the ground)
+                low = min(fc[2], est.feet[sw][2]) < self._lift_z + 0.5 * p.swing_height
+                if est.contact[sw] and elapsed > 0.5 * seg.ssp_time and low and not travelling:
                     self._land(k, t, est)
                     in_ssp = False
                 elif t >= td_time:
@@ -251,6 +257,9 @@ class WalkingController:
             fc[sw], fc[st] = pos, est.feet[st]
         else:
             fc = [est.feet[0], est.feet[1]]
+        if self._td_blend is not None:
+            fc = self._blend_touchdown(t, fc)
+        self._fc_raw = fc
         # COM height over the support height: the feet's heights weighted as the
         # distributor shares the load (eq. 11's alpha; the stance foot in single support),
         # through a critically damped second-order filter, so landing on a block (or
@@ -431,9 +440,33 @@ class WalkingController:
             plan.shift_time_from(k, (t + self.p.gait.dsp_time) - seg.t_end)
         sw = seg.swing
         f = est.feet[sw]
+        if self.p.touchdown_blend_s > 0.0:
+            c = self._fc_raw[sw]
+            self._td_blend = (sw, t, (c[0] - f[0], c[1] - f[1], c[2] - f[2]))
         plan.rebase_after_landing(k, f[:2])
         self.steps_completed += 1
         self.resync_cps(t, est)
+
+    def _blend_touchdown(self, t: float, fc: list) -> list:
+        """The landing foot's command joins its anchor (where it landed) smoothly.
+
+        At touchdown the swing command is wherever the trajectory was (centimetres from
+        the anchor after an early or pushed landing: still above the ground, behind or
+        beside the point). Switching it to the anchor in one tick would extend or shift
+        the stiff, loaded leg by that much in 2 ms and kick the body (after a 25 Ns push
+        the kick launched the robot). The offset command - anchor fades out with a
+        half-cosine over `touchdown_blend_s` (continuous in value and rate at both ends)."""
+        f, t0, off = self._td_blend
+        T = self.p.touchdown_blend_s
+        tau = t - t0
+        if tau >= T or (self._step_base is not None and not self._touchdown and self.plan.segments[self.k].swing == f):
+            self._td_blend = None
+            return fc
+        w = 0.5 * (1.0 + math.cos(math.pi * tau / T))
+        fc = list(fc)
+        a = fc[f]
+        fc[f] = (a[0] + w * off[0], a[1] + w * off[1], a[2] + w * off[2])
+        return fc
 
     def _adjust_step(self, k: int, t: float, est: Estimate, czmp, dP) -> None:
         p = self.p

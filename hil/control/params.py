@@ -45,6 +45,7 @@ class ControllerParams:
     support_height_omega: float = 12.0  # rad/s, COM height follows the support height (critically damped)
     cps_resync_error: float = 0.05      # m, CP error that re-seeds the CPS at support changes (0 = never)
     landing_travel_m: float = 0.05      # m, a contact this far from the landing target is not touchdown
+    touchdown_blend_s: float = 0.1      # s, the landing foot's command joins its anchor smoothly (0 = at once)
     landing_tilt: float = 0.05          # rad, sole tilt beyond which its CoP is kept central
     landing_cop_range: float = 0.02     # m
     use_step_time: bool = True

@@ -41,7 +41,13 @@ back quickly, ``gc.freeze()`` + ``gc.disable()`` after start-up with a generatio
 collection only when the tick has ``gc_slack_us`` of slack left; busy-waiting the
 last ``spin_us`` before each deadline and busy-polling the feedback drain for
 ``rx_spin_us`` (``host.rx_spin_ms``) instead of sleeping in ``select``: a wake-up
-costs ~100 us on this VM and leaves the caches cold.
+costs ~100 us on this VM and leaves the caches cold; a PM QoS CPU latency request
+(``cpu_latency_us``, ``/dev/cpu_dma_latency`` held open, as cyclictest does) so an
+idle CPU polls instead of halting. On this VM (KVM, cpuidle ``haltpoll``) a halted
+vCPU gives its physical CPU back to the host: after a 1 ms sleep the control core's
+step took 2.5x as long (p50 ~330 us against ~130 us back to back: cold caches and
+branch predictors), and a wake-up from the halt was late by up to ~1 ms at p99; with
+the request the same step after a 1 ms sleep is ~160 us and the wake-ups ~5 us late.
 
 Pushes are forwarded to the fake robot as ``sim_command_t`` (published from the loop
 thread, so in lock-step they precede the next SYNC); the operator's push is acked
@@ -120,6 +126,9 @@ class RealtimeSpec:
     gc_every_ticks: int = 500
     spin_us: float = 0.0            # busy-wait the last part of the sleep (0 = none)
     rx_spin_us: float = 0.0         # busy-poll the feedback drain this long (0 = select)
+    cpu_latency_us: int = 0         # PM QoS CPU wake-up latency request held while the
+    #                                 process runs (/dev/cpu_dma_latency; 0 = idle CPUs
+    #                                 poll instead of halting; -1 = no request)
 
 
 @dataclass(frozen=True)
@@ -153,6 +162,7 @@ LIMITS = {
     "realtime.timerslack_ns": (1, 10_000_000), "realtime.switch_interval_us": (10.0, 100_000.0),
     "realtime.gc_slack_us": (0.0, 100_000.0), "realtime.gc_every_ticks": (1, 10_000_000),
     "realtime.spin_us": (0.0, 5000.0), "realtime.rx_spin_us": (0.0, 100_000.0),
+    "realtime.cpu_latency_us": (-1, 100_000),
     "state_machine.stop_cycles": (1, 10000), "state_machine.init_timeout_s": (0.01, 600.0),
     "state_machine.init_fresh_ticks": (1, 10000), "state_machine.clear_grace_ticks": (0, 10000),
     "state_machine.shutdown_timeout_s": (0.0, 60.0),
@@ -412,6 +422,44 @@ def pin_helper_threads(cpu: int) -> str:
             (f", failed {'; '.join(failed)}" if failed else ""))
 
 
+_cpu_latency_fd: int | None = None
+
+
+def request_cpu_latency(us: int, path: str = "/dev/cpu_dma_latency") -> str:
+    """Hold a PM QoS CPU latency request of ``us`` microseconds for the rest of the
+    process (the kernel drops it when the file is closed, i.e. at exit, however the
+    process ends). With 0 the cpuidle governor only picks the polling idle state: an
+    idle CPU spins in the kernel's idle loop (any runnable task still runs at once)
+    instead of halting, so on a VM the host does not take the physical CPU away
+    between ticks and the loop wakes without an IPI. Costs CPU power, not latency.
+    One report line: 'ok' or why not."""
+    global _cpu_latency_fd
+    import struct
+    what = f"cpu latency {us} us"
+    try:
+        fd = os.open(path, os.O_WRONLY)
+    except OSError as e:
+        hint = " (needs root)" if e.errno in (1, 13) else ""
+        return f"{what}: not permitted ({e.strerror}{hint}; {path})"
+    try:
+        os.write(fd, struct.pack("i", int(us)))
+    except OSError as e:
+        os.close(fd)
+        return f"{what}: failed ({e.strerror}; {path})"
+    if _cpu_latency_fd is not None:
+        os.close(_cpu_latency_fd)      # the newer request replaces the older one
+    _cpu_latency_fd = fd
+    return f"{what}: ok ({path} held)"
+
+
+def release_cpu_latency() -> None:
+    """Drop the request of ``request_cpu_latency`` (exit does it too)."""
+    global _cpu_latency_fd
+    if _cpu_latency_fd is not None:
+        os.close(_cpu_latency_fd)
+        _cpu_latency_fd = None
+
+
 def setup_realtime(spec: RealtimeSpec) -> list[str]:
     """Apply the real-time settings of ``spec`` to the calling thread / process;
     one report item per setting ('ok' or why not)."""
@@ -450,6 +498,8 @@ def setup_realtime(spec: RealtimeSpec) -> list[str]:
                        "an rtprio limit in /etc/security/limits.conf); running SCHED_OTHER")
         except OSError as e:
             out.append(f"SCHED_FIFO {spec.fifo_priority}: failed ({e.strerror})")
+    if spec.cpu_latency_us >= 0:
+        out.append(request_cpu_latency(spec.cpu_latency_us))
     sys.setswitchinterval(spec.switch_interval_us * 1e-6)
     out.append(f"switchinterval {spec.switch_interval_us:g} us")
     return out

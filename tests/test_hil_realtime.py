@@ -147,7 +147,8 @@ def test_realtime_setup_reports_each_setting_in_one_line():
     code = textwrap.dedent("""
         import json
         from hil.controller_process import RealtimeSpec, setup_realtime
-        print(json.dumps(setup_realtime(RealtimeSpec(fifo_priority=10, cpu=0, mlockall=True))))
+        print(json.dumps(setup_realtime(RealtimeSpec(fifo_priority=10, cpu=0, mlockall=True,
+                                                     cpu_latency_us=0))))
     """)
     r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
                        timeout=60)
@@ -160,6 +161,31 @@ def test_realtime_setup_reports_each_setting_in_one_line():
     fifo = next(i for i in items if i.startswith("SCHED_FIFO 10: "))
     assert fifo.endswith(": ok") or "not permitted" in fifo
     assert any(i.startswith("switchinterval") for i in items)
+    qos = next(i for i in items if i.startswith("cpu latency 0 us: "))
+    assert "ok" in qos or "not permitted" in qos or "failed" in qos
+
+
+def test_cpu_latency_request_writes_the_value_and_is_held_until_released(tmp_path):
+    import struct
+
+    from hil.controller_process import release_cpu_latency, request_cpu_latency
+    f = tmp_path / "cpu_dma_latency"
+    f.write_bytes(b"")
+    try:
+        assert request_cpu_latency(0, str(f)) == f"cpu latency 0 us: ok ({f} held)"
+        assert f.read_bytes() == struct.pack("i", 0)
+        import hil.controller_process as cp
+        fd = cp._cpu_latency_fd
+        assert fd is not None
+        assert request_cpu_latency(20, str(f)).endswith("held)")   # replaces the first
+        assert cp._cpu_latency_fd is not None
+        with pytest.raises(OSError):
+            import os
+            os.fstat(fd)                                          # the first one closed
+    finally:
+        release_cpu_latency()
+    missing = request_cpu_latency(0, str(tmp_path / "nope" / "cpu_dma_latency"))
+    assert missing.startswith("cpu latency 0 us: not permitted") and "nope" in missing
 
 
 # ---------------------------------------------------------------- config

@@ -4,6 +4,17 @@ Precompiled ``struct.Struct`` packing (byte-aligned frames) and 64-bit integer b
 fields (the 12/10/14-bit frames), no cantools on the hot path. The tests prove every
 encoder/decoder here equal to ``drivers/hubo.dbc`` through cantools.
 
+Hot paths: every encoder checks all its values against their ranges in one
+comparison chain first (``lo <= v <= hi`` is False for NaN) and packs them inline;
+only a value out of range or not finite takes the per-field ``_fixed`` path, which
+saturates or raises naming the field, so the bytes are the same either way. The
+device -> host frames have plain-tuple decoders (``unpack_*``, ``UNPACKERS``) for the
+host's per-frame receive path, in the field order of the NamedTuple decoders
+(``decode_*``, which are built from them), a counter last. Written by hand rather
+than through cantools: cantools' ``Message.encode`` / ``decode`` cost ~20-40 us per
+frame (signal dicts, per-signal scaling and checks), 37 frames per tick at 500 Hz
+would be more than the whole tick's budget; the tests prove these equal to the DBC.
+
 Rules:
 - physical values are saturated at the field's range limits (``protocol.FieldSpec``
   ``minimum``/``maximum``) and rounded half-to-even exactly like cantools;
@@ -97,6 +108,8 @@ _U8U8 = struct.Struct("<BB")
 _U64 = struct.Struct("<Q")
 _VEC3 = struct.Struct("<hhhBB")
 _STATUS = struct.Struct("<BBhHB")
+_U64_PACK, _U64_UNPACK = _U64.pack, _U64.unpack
+_VEC3_PACK, _VEC3_UNPACK = _VEC3.pack, _VEC3.unpack
 
 
 def _fixed(frame: str, name: str, v: float, k: float, vmin: float, vmax: float) -> int:
@@ -214,15 +227,23 @@ def decode_motor_mode(data: bytes) -> MotorMode:
 
 def encode_motor_cmd(position: float, velocity: float, kp: float, kd: float,
                      torque_ff: float, counter: int) -> bytes:
-    f = "motor_cmd"
-    rp = _fixed(f, "position", position, _POS_K, POS_MIN, POS_MAX)
-    rv = _fixed(f, "velocity", velocity, _CVEL_K, CMD_VEL_MIN, CMD_VEL_MAX)
-    rkp = _fixed(f, "kp", kp, _KP_K, KP_MIN, KP_MAX)
-    rkd = _fixed(f, "kd", kd, _KD_K, KD_MIN, KD_MAX)
-    rt = _fixed(f, "torque_ff", torque_ff, _TFF_K, TFF_MIN, TFF_MAX)
-    raw = ((rp & 0xFFFF) | ((rv & 0xFFF) << 16) | (rkp << 28) | (rkd << 39)
-           | ((rt & 0xFFF) << 48) | ((int(counter) & 0xF) << 60))
-    return _U64.pack(raw)
+    if (POS_MIN <= position <= POS_MAX and CMD_VEL_MIN <= velocity <= CMD_VEL_MAX
+            and KP_MIN <= kp <= KP_MAX and KD_MIN <= kd <= KD_MAX
+            and TFF_MIN <= torque_ff <= TFF_MAX):            # in range (and not NaN)
+        rp = round(position * _POS_K)
+        rv = round(velocity * _CVEL_K)
+        rkp = round(kp * _KP_K)
+        rkd = round(kd * _KD_K)
+        rt = round(torque_ff * _TFF_K)
+    else:
+        f = "motor_cmd"
+        rp = _fixed(f, "position", position, _POS_K, POS_MIN, POS_MAX)
+        rv = _fixed(f, "velocity", velocity, _CVEL_K, CMD_VEL_MIN, CMD_VEL_MAX)
+        rkp = _fixed(f, "kp", kp, _KP_K, KP_MIN, KP_MAX)
+        rkd = _fixed(f, "kd", kd, _KD_K, KD_MIN, KD_MAX)
+        rt = _fixed(f, "torque_ff", torque_ff, _TFF_K, TFF_MIN, TFF_MAX)
+    return _U64_PACK((rp & 0xFFFF) | ((rv & 0xFFF) << 16) | (rkp << 28) | (rkd << 39)
+                     | ((rt & 0xFFF) << 48) | ((int(counter) & 0xF) << 60))
 
 
 def decode_motor_cmd(data: bytes) -> MotorCmd:
@@ -238,17 +259,28 @@ def decode_motor_cmd(data: bytes) -> MotorCmd:
 
 def encode_motor_fb(position: float, velocity: float, torque: float, status: int,
                     counter: int) -> bytes:
+    if (POS_MIN <= position <= POS_MAX and FB_VEL_MIN <= velocity <= FB_VEL_MAX
+            and FB_TAU_MIN <= torque <= FB_TAU_MAX and status.__class__ is int
+            and 0 <= status <= 0xFF):
+        return _VEC3_PACK(round(position * _POS_K), round(velocity * _FVEL_K),
+                          round(torque * _FTAU_K), status, int(counter) & 0xFF)
     f = "motor_fb"
-    return _VEC3.pack(_fixed(f, "position", position, _POS_K, POS_MIN, POS_MAX),
+    return _VEC3_PACK(_fixed(f, "position", position, _POS_K, POS_MIN, POS_MAX),
                       _fixed(f, "velocity", velocity, _FVEL_K, FB_VEL_MIN, FB_VEL_MAX),
                       _fixed(f, "torque", torque, _FTAU_K, FB_TAU_MIN, FB_TAU_MAX),
                       _uint(f, "status", status, 8), int(counter) & 0xFF)
 
 
+def unpack_motor_fb(data: bytes) -> tuple[float, float, float, int, int]:
+    """(position, velocity, torque, status, counter): ``decode_motor_fb`` as a plain tuple."""
+    if len(data) != 8:
+        raise FrameError(f"motor_fb: expected dlc 8, got {len(data)}")
+    rp, rv, rt, status, counter = _VEC3_UNPACK(data)
+    return rp / _POS_K, rv / _FVEL_K, rt / _FTAU_K, status, counter
+
+
 def decode_motor_fb(data: bytes) -> MotorFb:
-    _check_len("motor_fb", data, 8)
-    rp, rv, rt, status, counter = _VEC3.unpack(data)
-    return MotorFb(rp / _POS_K, rv / _FVEL_K, rt / _FTAU_K, status, counter)
+    return MotorFb._make(unpack_motor_fb(data))
 
 
 def encode_motor_status(state: int, fault: int, temperature: float, bus_voltage: float,
@@ -261,38 +293,54 @@ def encode_motor_status(state: int, fault: int, temperature: float, bus_voltage:
                         int(counter) & 0xFF)
 
 
-def decode_motor_status(data: bytes) -> MotorStatus:
+def unpack_motor_status(data: bytes) -> tuple[int, int, float, float, int, int]:
+    """(state, fault, temperature, bus_voltage, flags, counter) as a plain tuple."""
     _check_len("motor_status", data, 7)
     sf, fault, rt, rv, counter = _STATUS.unpack(data)
-    return MotorStatus(sf & 0xF, fault, rt / _TEMP_K, rv / _VBUS_K, sf >> 4, counter)
+    return sf & 0xF, fault, rt / _TEMP_K, rv / _VBUS_K, sf >> 4, counter
+
+
+def decode_motor_status(data: bytes) -> MotorStatus:
+    return MotorStatus._make(unpack_motor_status(data))
 
 
 # ------------------------------------------------- F/T and IMU vector frames
-def _make_vec3(kind: str) -> tuple[Callable[..., bytes], Callable[[bytes], Vec3]]:
+def _make_vec3(kind: str) -> tuple[Callable[..., bytes], Callable[[bytes], Vec3],
+                                   Callable[[bytes], tuple]]:
     k, vmin, vmax = VEC3_LIMITS[kind]
     nx, ny, nz = _VEC3_NAMES[kind]
     pack, unpack = _VEC3.pack, _VEC3.unpack
+    make = Vec3._make
 
     def encode(x: float, y: float, z: float, saturation: int, counter: int) -> bytes:
+        if (vmin <= x <= vmax and vmin <= y <= vmax and vmin <= z <= vmax
+                and saturation.__class__ is int and 0 <= saturation <= 0xFF):
+            return pack(round(x * k), round(y * k), round(z * k), saturation,
+                        int(counter) & 0xFF)
         return pack(_fixed(kind, nx, x, k, vmin, vmax), _fixed(kind, ny, y, k, vmin, vmax),
                     _fixed(kind, nz, z, k, vmin, vmax),
                     _uint(kind, "saturation", saturation, 8), int(counter) & 0xFF)
 
-    def decode(data: bytes) -> Vec3:
+    def unpack_vec3(data: bytes) -> tuple[float, float, float, int, int]:
         if len(data) != 8:
             raise FrameError(f"{kind}: expected dlc 8, got {len(data)}")
         rx, ry, rz, sat, counter = unpack(data)
-        return Vec3(rx / k, ry / k, rz / k, sat, counter)
+        return rx / k, ry / k, rz / k, sat, counter
+
+    def decode(data: bytes) -> Vec3:
+        return make(unpack_vec3(data))
 
     encode.__name__, decode.__name__ = f"encode_{kind}", f"decode_{kind}"
+    unpack_vec3.__name__ = f"unpack_{kind}"
     encode.__doc__ = f"Encode {kind} ({nx}, {ny}, {nz}) in [{vmin}, {vmax}]."
-    return encode, decode
+    unpack_vec3.__doc__ = f"(x, y, z, saturation, counter) of {kind}: decode_{kind} as a plain tuple."
+    return encode, decode, unpack_vec3
 
 
-encode_ft_force, decode_ft_force = _make_vec3("ft_force")
-encode_ft_torque, decode_ft_torque = _make_vec3("ft_torque")
-encode_imu_gyro, decode_imu_gyro = _make_vec3("imu_gyro")
-encode_imu_accel, decode_imu_accel = _make_vec3("imu_accel")
+encode_ft_force, decode_ft_force, unpack_ft_force = _make_vec3("ft_force")
+encode_ft_torque, decode_ft_torque, unpack_ft_torque = _make_vec3("ft_torque")
+encode_imu_gyro, decode_imu_gyro, unpack_imu_gyro = _make_vec3("imu_gyro")
+encode_imu_accel, decode_imu_accel, unpack_imu_accel = _make_vec3("imu_accel")
 
 
 def saturation_bits(kind: str, x: float, y: float, z: float) -> int:
@@ -308,19 +356,28 @@ def saturation_bits(kind: str, x: float, y: float, z: float) -> int:
 
 def encode_imu_quat(w: float, x: float, y: float, z: float, counter: int) -> bytes:
     f, k, lo, hi = "imu_quat", _QUAT_K, QUAT_MIN, QUAT_MAX
-    raw = ((_fixed(f, "w", w, k, lo, hi) & 0x3FFF) | ((_fixed(f, "x", x, k, lo, hi) & 0x3FFF) << 14)
-           | ((_fixed(f, "y", y, k, lo, hi) & 0x3FFF) << 28)
-           | ((_fixed(f, "z", z, k, lo, hi) & 0x3FFF) << 42) | ((int(counter) & 0xFF) << 56))
-    return _U64.pack(raw)
+    if lo <= w <= hi and lo <= x <= hi and lo <= y <= hi and lo <= z <= hi:
+        rw, rx, ry, rz = round(w * k), round(x * k), round(y * k), round(z * k)
+    else:
+        rw, rx = _fixed(f, "w", w, k, lo, hi), _fixed(f, "x", x, k, lo, hi)
+        ry, rz = _fixed(f, "y", y, k, lo, hi), _fixed(f, "z", z, k, lo, hi)
+    return _U64_PACK((rw & 0x3FFF) | ((rx & 0x3FFF) << 14) | ((ry & 0x3FFF) << 28)
+                     | ((rz & 0x3FFF) << 42) | ((int(counter) & 0xFF) << 56))
+
+
+def unpack_imu_quat(data: bytes) -> tuple[float, float, float, float, int]:
+    """(w, x, y, z, counter): ``decode_imu_quat`` as a plain tuple."""
+    if len(data) != 8:
+        raise FrameError(f"imu_quat: expected dlc 8, got {len(data)}")
+    (raw,) = _U64_UNPACK(data)
+    k = _QUAT_K
+    w, x, y, z = raw & 0x3FFF, (raw >> 14) & 0x3FFF, (raw >> 28) & 0x3FFF, (raw >> 42) & 0x3FFF
+    return ((w - ((w & 0x2000) << 1)) / k, (x - ((x & 0x2000) << 1)) / k,
+            (y - ((y & 0x2000) << 1)) / k, (z - ((z & 0x2000) << 1)) / k, raw >> 56)
 
 
 def decode_imu_quat(data: bytes) -> Quat:
-    _check_len("imu_quat", data, 8)
-    (raw,) = _U64.unpack(data)
-    k = _QUAT_K
-    return Quat(_sext(raw & 0x3FFF, 14) / k, _sext((raw >> 14) & 0x3FFF, 14) / k,
-                _sext((raw >> 28) & 0x3FFF, 14) / k, _sext((raw >> 42) & 0x3FFF, 14) / k,
-                raw >> 56)
+    return Quat._make(unpack_imu_quat(data))
 
 
 # ----------------------------------------------------------- generic access
@@ -339,6 +396,12 @@ DECODERS: dict[str, Callable[[bytes], NamedTuple]] = {
     "motor_status": decode_motor_status, "ft_force": decode_ft_force,
     "ft_torque": decode_ft_torque, "imu_quat": decode_imu_quat,
     "imu_gyro": decode_imu_gyro, "imu_accel": decode_imu_accel,
+}
+# plain-tuple decoders of the device -> host frames (the host's receive path)
+UNPACKERS: dict[str, Callable[[bytes], tuple]] = {
+    "motor_fb": unpack_motor_fb, "motor_status": unpack_motor_status,
+    "ft_force": unpack_ft_force, "ft_torque": unpack_ft_torque, "imu_quat": unpack_imu_quat,
+    "imu_gyro": unpack_imu_gyro, "imu_accel": unpack_imu_accel,
 }
 _KIND_BY_FUNC: dict[int, str] = {int(f.func): f.kind for f in p.FRAMES if f.func != p.Func.NMT}
 

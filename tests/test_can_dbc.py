@@ -269,3 +269,116 @@ def test_protocol_doc_frame_tables_match_the_protocol():
     assert dbc.frame_tables() in doc, "drivers/PROTOCOL.md frame tables are stale"
     for code in p.Fault:
         assert f"| {int(code)} | {code.name} |" in doc
+
+
+# ------------------------------------------------- hot paths of the codec
+FEEDBACK = sorted(codec.UNPACKERS)
+
+
+def test_unpackers_cover_every_device_frame():
+    assert set(FEEDBACK) == {f.kind for f in p.FRAMES if f.sender == "device"}
+
+
+@pytest.mark.parametrize("kind", FEEDBACK)
+def test_unpacker_equals_decoder_and_dbc_for_any_payload(kind):
+    """The plain-tuple decoders the host's receive path uses are the NamedTuple
+    decoders' fields in order (counter last) and cantools' signal values."""
+    msg = DB.get_message_by_name(KIND_MESSAGE[kind])
+    spec = p.FRAME_BY_KIND[kind]
+    unpack = codec.UNPACKERS[kind]
+
+    @SETTINGS
+    @given(st.binary(min_size=spec.dlc, max_size=spec.dlc))
+    def check(data):
+        t = unpack(data)
+        assert type(t) is tuple
+        nt = codec.DECODERS[kind](data)
+        assert t == tuple(nt) and t[-1] == nt.counter
+        assert decoded_as_signals(kind, nt) == msg.decode(data, decode_choices=False, scaling=True)
+
+    check()
+
+
+@pytest.mark.parametrize("kind", FEEDBACK)
+def test_unpacker_round_trips_the_encoder(kind):
+    rng = __import__("random").Random(3)
+    spec = p.FRAME_BY_KIND[kind]
+    for _ in range(200):
+        values = {}
+        for f in spec.fields:
+            if f.scale == 1.0:
+                values[f.name] = rng.randint(f.raw_min, f.raw_max)
+            else:      # a multiple of the resolution: exact both ways
+                values[f.name] = rng.randint(f.raw_min, f.raw_max) * f.scale
+        kw = codec_kwargs(kind, values)
+        data = codec.ENCODERS[kind](**kw)
+        back = codec.UNPACKERS[kind](data)
+        names = type(codec.DECODERS[kind](data))._fields
+        assert back == tuple(kw[n] for n in names), (kind, values, back)
+
+
+@pytest.mark.parametrize("kind", FEEDBACK)
+def test_unpacker_rejects_wrong_dlc_naming_the_frame(kind):
+    dlc = p.FRAME_BY_KIND[kind].dlc
+    for n in (0, 1, dlc - 1, dlc + 1, 64):
+        if n == dlc:
+            continue
+        with pytest.raises(codec.FrameError, match=rf"^{kind}: expected dlc {dlc}, got {n}$"):
+            codec.UNPACKERS[kind](bytes(n))
+
+
+ENCODED_FLOAT_KINDS = ("motor_cmd", "motor_fb", "ft_force", "ft_torque", "imu_gyro",
+                       "imu_accel", "imu_quat")
+
+
+@pytest.mark.parametrize("kind", ENCODED_FLOAT_KINDS)
+def test_in_range_fast_path_equals_the_checked_path_for_numpy_and_limits(kind):
+    """The in-range path (one comparison chain, inline rounding) gives the bytes of
+    the per-field path (``_fixed``: float(), saturate, round) -- for Python and numpy
+    floats, ints, values exactly at the limits, just inside them and -0.0 -- and both
+    equal the DBC."""
+    import numpy as np
+    msg = DB.get_message_by_name(KIND_MESSAGE[kind])
+    spec = p.FRAME_BY_KIND[kind]
+    floats = _float_fields(kind)
+
+    def reference(values: dict) -> bytes:
+        """The frame through the per-field checked path, field by field."""
+        raw = 0
+        for f in spec.fields:
+            v = values[f.name]
+            if f.scale != 1.0:
+                r = codec._fixed(kind, f.name, v, 1.0 / f.scale, f.minimum, f.maximum)
+            else:
+                r = int(v)
+            raw |= (r & ((1 << f.length) - 1)) << f.start
+        return raw.to_bytes(spec.dlc, "little")
+
+    rng = __import__("random").Random(11)
+    def specials(f):
+        """The limits, half a resolution inside them (ties round to even), zeros."""
+        vs = [f.minimum, f.maximum, f.minimum + f.scale / 2, f.maximum - f.scale / 2, -0.0,
+              0.0, f.scale * 0.5, f.scale * 1.5, -f.scale * 0.5, -f.scale * 1.5]
+        return [v for v in vs if f.minimum <= v <= f.maximum]
+    for trial in range(300):
+        values = {}
+        for f in spec.fields:
+            if f.scale == 1.0:
+                values[f.name] = KEYS.get(kind, rng.randint(0, f.raw_max)) if f.name == "key" \
+                    else rng.randint(0, min(f.raw_max, 255))
+            elif trial % 3 == 0:
+                values[f.name] = rng.choice(specials(f))
+            else:
+                values[f.name] = rng.uniform(f.minimum, f.maximum)
+        ref = reference(values)
+        assert ref == msg.encode(values, scaling=True, strict=True)
+        for conv in (float, np.float64, np.float32):
+            vv = dict(values)
+            for f in floats:
+                if conv is np.float32 and float(np.float32(vv[f.name])) != vv[f.name]:
+                    continue            # float32 changes the value: not the same frame
+                vv[f.name] = conv(vv[f.name])
+            assert codec.ENCODERS[kind](**codec_kwargs(kind, vv)) == ref, (kind, conv, values)
+        ints = {k: (int(v) if isinstance(v, float) and v.is_integer() else v)
+                for k, v in values.items()}
+        assert codec.ENCODERS[kind](**codec_kwargs(kind, ints)) == reference(ints)

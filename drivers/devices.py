@@ -7,6 +7,13 @@ I/O is ``RobotBus``'s job; these classes never touch python-can.
 Feedback of one SYNC may come in several frames ("parts": F/T force + torque, IMU
 quaternion + gyro + accel); a device is *fresh* in a tick when every part with that
 tick's counter arrived.
+
+Per-frame work is kept small (the host receives ~19 frames per tick): a part's
+``decode`` is the codec's plain-tuple unpacker (``codec.UNPACKERS``: the fields in
+the NamedTuple decoders' order, the counter last), ``on_part`` stores plain floats
+and tuples, and the numpy arrays of ``SensorData`` are built once per tick when the
+sample is read (``wrench()``, ``data()``). Status bits are tested against plain
+``int`` masks (an ``IntFlag`` operation costs ~1 us here).
 """
 from __future__ import annotations
 
@@ -21,11 +28,16 @@ from . import codec
 from . import protocol as p
 from .bus_config import DeviceSpec
 
+_MODE_MASK = int(p.FbStatus.MODE_MASK)
+_FB_FAULT = int(p.FbStatus.FAULT)
+_FAULT_LATCHED = int(p.StatusFlags.FAULT_LATCHED)
+
 
 class Part(NamedTuple):
-    """One per-SYNC feedback frame of a device."""
+    """One per-SYNC feedback frame of a device; ``decode`` returns a plain tuple
+    whose last item is the frame's counter (``codec.UNPACKERS``)."""
     arbitration_id: int
-    decode: Callable[[bytes], NamedTuple]
+    decode: Callable[[bytes], tuple]
     bit: int
 
 
@@ -57,16 +69,18 @@ class Device:
     def saturated(self) -> bool:
         return False
 
-    def end_tick(self) -> None:
-        if self.rx_mask == self.full_mask:
+    def end_tick(self) -> int:
+        """Close the tick's bookkeeping; returns ``age_ticks``."""
+        self.rx_mask, mask = 0, self.rx_mask
+        if mask == self.full_mask:
             self.age_ticks = 0
             self.ever_fresh = True
-        else:
-            self.age_ticks += 1
-            self.missed_ticks += 1
-        self.rx_mask = 0
+            return 0
+        self.missed_ticks += 1
+        self.age_ticks += 1
+        return self.age_ticks
 
-    def on_part(self, part: Part, value: NamedTuple) -> None:  # pragma: no cover
+    def on_part(self, part: Part, value: tuple) -> None:  # pragma: no cover
         raise NotImplementedError
 
 
@@ -77,7 +91,7 @@ class MotorDriver(Device):
     kind = "motor"
 
     def __init__(self, spec: DeviceSpec):
-        super().__init__(spec, ((p.Func.MOTOR_FB, codec.decode_motor_fb),))
+        super().__init__(spec, ((p.Func.MOTOR_FB, codec.unpack_motor_fb),))
         self.joint = spec.name
         self.index = JOINT_NAMES.index(spec.name)
         self.cmd_id = p.frame_id(p.Func.MOTOR_CMD, spec.node)
@@ -118,9 +132,9 @@ class MotorDriver(Device):
         return codec.encode_clear_fault(counter)
 
     # --- feedback
-    def on_part(self, part: Part, fb: codec.MotorFb) -> None:
-        self.q, self.qd, self.tau, self.fb_status = fb.position, fb.velocity, fb.torque, \
-            fb.status
+    def on_part(self, part: Part, fb: tuple) -> None:
+        """``fb``: (position, velocity, torque, status, counter) of ``codec.unpack_motor_fb``."""
+        self.q, self.qd, self.tau, self.fb_status, _ = fb
 
     def on_status(self, st: codec.MotorStatus, tick: int) -> None:
         if self.status_counter is not None:
@@ -144,14 +158,14 @@ class MotorDriver(Device):
     @property
     def reported_mode(self) -> int:
         """Mode from the last feedback frame (bits 0-1 of status)."""
-        return self.fb_status & p.FbStatus.MODE_MASK
+        return self.fb_status & _MODE_MASK
 
     @property
     def latched(self) -> bool:
         """A fault is latched (from the feedback bit, else the last status frame)."""
         if self.ever_fresh:
-            return bool(self.fb_status & p.FbStatus.FAULT)
-        return bool(self.status_flags & p.StatusFlags.FAULT_LATCHED)
+            return bool(self.fb_status & _FB_FAULT)
+        return bool(self.status_flags & _FAULT_LATCHED)
 
 
 class FtSensor(Device):
@@ -160,12 +174,11 @@ class FtSensor(Device):
     kind = "ft"
 
     def __init__(self, spec: DeviceSpec):
-        super().__init__(spec, ((p.Func.FT_FORCE, codec.decode_ft_force),
-                                (p.Func.FT_TORQUE, codec.decode_ft_torque)))
+        super().__init__(spec, ((p.Func.FT_FORCE, codec.unpack_ft_force),
+                                (p.Func.FT_TORQUE, codec.unpack_ft_torque)))
         self.side = spec.name
         self.tare_id = p.frame_id(p.Func.FT_TARE, spec.node)
-        self.force = np.zeros(3)
-        self.torque = np.zeros(3)
+        self._force = self._torque = (0.0, 0.0, 0.0)
         self.force_saturation = 0
         self.torque_saturation = 0
 
@@ -173,20 +186,29 @@ class FtSensor(Device):
     def tare_request(counter: int) -> bytes:
         return codec.encode_ft_tare(counter)
 
-    def on_part(self, part: Part, v: codec.Vec3) -> None:
+    def on_part(self, part: Part, v: tuple) -> None:
+        """``v``: (x, y, z, saturation, counter) of the force or the torque frame."""
         if part.bit == 1:
-            self.force = np.array((v.x, v.y, v.z))
-            self.force_saturation = v.saturation
+            self._force = v[:3]
+            self.force_saturation = v[3]
         else:
-            self.torque = np.array((v.x, v.y, v.z))
-            self.torque_saturation = v.saturation
+            self._torque = v[:3]
+            self.torque_saturation = v[3]
+
+    @property
+    def force(self) -> np.ndarray:
+        return np.array(self._force)
+
+    @property
+    def torque(self) -> np.ndarray:
+        return np.array(self._torque)
 
     @property
     def saturated(self) -> bool:
         return bool(self.force_saturation or self.torque_saturation)
 
     def wrench(self) -> Wrench:
-        return Wrench(self.force.copy(), self.torque.copy())
+        return Wrench(np.array(self._force), np.array(self._torque))
 
 
 class Imu(Device):
@@ -195,33 +217,42 @@ class Imu(Device):
     kind = "imu"
 
     def __init__(self, spec: DeviceSpec):
-        super().__init__(spec, ((p.Func.IMU_QUAT, codec.decode_imu_quat),
-                                (p.Func.IMU_GYRO, codec.decode_imu_gyro),
-                                (p.Func.IMU_ACCEL, codec.decode_imu_accel)))
+        super().__init__(spec, ((p.Func.IMU_QUAT, codec.unpack_imu_quat),
+                                (p.Func.IMU_GYRO, codec.unpack_imu_gyro),
+                                (p.Func.IMU_ACCEL, codec.unpack_imu_accel)))
         self.quat = np.array((1.0, 0.0, 0.0, 0.0))
-        self.gyro = np.zeros(3)
-        self.accel = np.zeros(3)
+        self._gyro = self._accel = (0.0, 0.0, 0.0)
         self.saturation = 0
 
-    def on_part(self, part: Part, v: NamedTuple) -> None:
+    def on_part(self, part: Part, v: tuple) -> None:
+        """``v``: (w, x, y, z, counter) of the quaternion frame, (x, y, z, saturation,
+        counter) of the gyro and accel frames."""
         if part.bit == 1:
-            q = np.array((v.w, v.x, v.y, v.z))
+            q = np.array(v[:4])
             n = float(np.sqrt(q @ q))
             if n > 0.5:          # a garbage/empty quaternion keeps the last good one
                 self.quat = q / n
         elif part.bit == 2:
-            self.gyro = np.array((v.x, v.y, v.z))
-            self.saturation = (self.saturation & 0xF0) | v.saturation
+            self._gyro = v[:3]
+            self.saturation = (self.saturation & 0xF0) | v[3]
         else:
-            self.accel = np.array((v.x, v.y, v.z))
-            self.saturation = (self.saturation & 0x0F) | (v.saturation << 4)
+            self._accel = v[:3]
+            self.saturation = (self.saturation & 0x0F) | (v[3] << 4)
+
+    @property
+    def gyro(self) -> np.ndarray:
+        return np.array(self._gyro)
+
+    @property
+    def accel(self) -> np.ndarray:
+        return np.array(self._accel)
 
     @property
     def saturated(self) -> bool:
         return bool(self.saturation)
 
     def data(self) -> ImuData:
-        return ImuData(self.quat.copy(), self.gyro.copy(), self.accel.copy())
+        return ImuData(self.quat.copy(), np.array(self._gyro), np.array(self._accel))
 
 
 def make_device(spec: DeviceSpec) -> Device:

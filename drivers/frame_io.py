@@ -34,13 +34,15 @@ and the emulator only need those three things, and a tuple costs nothing to buil
   returns).
 
 Both raise ``can.CanError`` from ``send`` (counted by the callers) and return
-``None`` from ``recv`` when nothing is waiting.
+``None`` from ``recv`` when nothing is waiting. ``sender(arb, dlc)`` gives a
+``send(data, timeout)`` for one id and length, bound once (the per-tick frames of a
+fixed id: SYNC, each motor's command), so the per-frame work is the send itself.
 """
 from __future__ import annotations
 
 import os
 import socket
-from typing import Any
+from typing import Any, Callable
 
 import can
 
@@ -178,6 +180,20 @@ class PythonCanIO:
         msg.data[:] = data
         self.bus.send(msg, timeout=timeout)
 
+    def sender(self, arb: int, dlc: int) -> "Callable[[bytes, float], None]":
+        """``send`` for frames of ``arb`` with ``dlc`` data bytes (no error frames)."""
+        fd = self.fd
+        msg = can.Message(arbitration_id=arb, is_extended_id=False, data=bytearray(dlc),
+                          is_fd=fd, bitrate_switch=fd)
+        send, buf = self.bus.send, msg.data
+
+        def send_data(data: bytes, timeout: float = 0.0) -> None:
+            if len(data) != dlc:
+                raise ValueError(f"id 0x{arb:03X}: {len(data)} data bytes, sender for {dlc}")
+            buf[:] = data
+            send(msg, timeout=timeout)
+        return send_data
+
     def recv(self) -> Frame | None:
         msg = self.bus.recv(0)
         if msg is None:
@@ -274,6 +290,30 @@ class UdpMulticastIO:
             raise can.CanOperationError(f"udp_multicast: send failed: {e}") from e
         if n < len(datagram):
             raise can.CanOperationError("udp_multicast: short send")
+
+    def sender(self, arb: int, dlc: int) -> Callable[[bytes, float], None]:
+        """``send`` for frames of ``arb`` with ``dlc`` data bytes (no error frames):
+        the template looked up once; the same datagram as ``send``."""
+        t = _template(arb, dlc, False, self.fd)
+        if t is None:               # unusual shape: the generic path
+            def send_generic(data: bytes, timeout: float = 0.0) -> None:
+                self.send(arb, data, False, timeout)
+            return send_generic
+        head, tail, sendto, dest = t.head, t.tail, self._sendto, self._dest
+        size = len(head) + dlc + len(tail)
+
+        def send_data(data: bytes, timeout: float = 0.0) -> None:
+            if len(data) != dlc:
+                raise ValueError(f"id 0x{arb:03X}: {len(data)} data bytes, sender for {dlc}")
+            try:
+                n = sendto(head + data + tail, _DONTWAIT, dest)
+            except BlockingIOError:
+                raise can.CanTimeoutError("udp_multicast: socket buffer full") from None
+            except OSError as e:
+                raise can.CanOperationError(f"udp_multicast: send failed: {e}") from e
+            if n < size:
+                raise can.CanOperationError("udp_multicast: short send")
+        return send_data
 
     def recv(self) -> Frame | None:
         while True:

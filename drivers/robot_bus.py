@@ -20,6 +20,13 @@ delayed frames: ``stale_frames``), a second frame of one part in a tick
 (``duplicate_frames``), malformed frames (``decode_errors``). Error frames are
 decoded and surfaced per bus. Freshness, age and missed ticks are per device;
 latched driver faults come from the feedback status bits and the status frames.
+
+Per tick the fixed frames (SYNC per bus, each motor's command) go through senders
+bound once (``frame_io`` ``sender``), the commands are encoded from plain floats
+(``ndarray.tolist()``: a numpy scalar costs ~0.1 us per access and makes the codec's
+range checks slow), feedback frames are decoded to plain tuples, and the tick's
+freshness summary (``max_age_ticks``, ``all_fresh_now``) is kept when the drain closes
+the tick, so the per-tick safety queries need not walk every device.
 """
 from __future__ import annotations
 
@@ -46,6 +53,11 @@ from .health import BusHealth, BusStats, DeviceHealth, MotorHealth
 POLL_SAFETY_DEADLINE_S = 10.0
 
 
+def _floats(a) -> list:
+    """A command array as a list of Python numbers (``tolist``; a list stays a list)."""
+    return a.tolist() if isinstance(a, np.ndarray) else list(a)
+
+
 class _BusIo:
     """One bus: its python-can handle, its devices' id table and its counters."""
 
@@ -59,6 +71,7 @@ class _BusIo:
                             drop_own="host")
         self.send = self.fio.send
         self.recv = self.fio.recv
+        self.send_sync = self.fio.sender(p.SYNC_ID, p.SYNC.dlc)
         self.devices = devices
         self.parts: dict[int, tuple[Device, Part]] = {
             part.arbitration_id: (d, part) for d in devices for part in d.parts}
@@ -130,6 +143,10 @@ class RobotBus:
                 if isinstance(d, MotorDriver):
                     self.motors[d.index] = d
                     self._motor_io.append((d, io))
+        # per motor: (driver, bus, joint index, bound command sender)
+        self._cmd_tx = [(m, io, m.index, io.fio.sender(m.cmd_id, p.MOTOR_CMD.dlc))
+                        for m, io in self._motor_io]
+        self._all_motors = all(m is not None for m in self.motors)
         self.ft: dict[str, tuple[FtSensor, _BusIo]] = {
             d.side: (d, io) for io in self._io for d in io.devices if isinstance(d, FtSensor)}
         self.imu: Imu | None = next((d for d in self.devices if isinstance(d, Imu)), None)
@@ -155,6 +172,8 @@ class RobotBus:
         self.counter = 0
         self._pending = 0
         self._cmd_counter = 0
+        self.max_age_ticks = 0          # of the devices, when the last tick closed
+        self.all_fresh_now = False      # every device fresh in the last tick
 
     # ------------------------------------------------------------ the tick
     def tick(self, cmd: JointCommands, t: float) -> SensorData:
@@ -176,8 +195,13 @@ class RobotBus:
         self.counter = self.tick_count & 0xFF
         self._cmd_counter = self.counter & 0xF
         payload = codec.encode_sync(self.counter)
+        t = self._tx_timeout
         for io in self._io:
-            self._send(io, p.SYNC_ID, payload)
+            try:
+                io.send_sync(payload, t)
+            except can.CanError as exc:
+                io.send_errors += 1
+                io.last_send_error = str(exc)
         self._pending = 0
         for io in self._io:
             io.missing = io.expected
@@ -189,21 +213,25 @@ class RobotBus:
         impedance command per motor, carrying the SYNC counter mod 16. All payloads
         are encoded before anything is sent, so a NaN raises ``ValueError`` (naming
         the joint and field) without a half-sent tick."""
-        mode, q, qd, kp, kd, tau = (cmd.mode, cmd.q_des, cmd.qd_des, cmd.kp, cmd.kd,
-                                    cmd.tau_ff)
+        mode, q, qd, kp, kd, tau = (_floats(cmd.mode), _floats(cmd.q_des), _floats(cmd.qd_des),
+                                    _floats(cmd.kp), _floats(cmd.kd), _floats(cmd.tau_ff))
         c = self._cmd_counter
-        payloads = [m.command(float(q[m.index]), float(qd[m.index]), float(kp[m.index]),
-                              float(kd[m.index]), float(tau[m.index]), c)
-                    for m, _ in self._motor_io]
+        payloads = [m.command(q[i], qd[i], kp[i], kd[i], tau[i], c)
+                    for m, _, i, _ in self._cmd_tx]
         retry = self.cfg.host.mode_retry_ticks
-        for (m, io), payload in zip(self._motor_io, payloads):
-            want = int(mode[m.index])
+        t = self._tx_timeout
+        for (m, io, i, send), payload in zip(self._cmd_tx, payloads):
+            want = int(mode[i])
             if want != m.requested_mode or (
                     m.reported_mode != want and self.tick_count - m.mode_sent_tick >= retry):
                 self.send_frame(io, m.mode_id, m.mode_request(want, self.counter))
                 m.requested_mode = want
                 m.mode_sent_tick = self.tick_count
-            self._send(io, m.cmd_id, payload)
+            try:
+                send(payload, t)
+            except can.CanError as exc:
+                io.send_errors += 1
+                io.last_send_error = str(exc)
 
     def drain(self) -> None:
         """Receive until every expected frame of this tick is in or the deadline
@@ -254,8 +282,13 @@ class RobotBus:
         for io in self._io:
             if io.missing > 0:
                 io.incomplete_ticks += 1
+        oldest = 0
         for d in self.devices:
-            d.end_tick()
+            age = d.end_tick()
+            if age > oldest:
+                oldest = age
+        self.max_age_ticks = oldest
+        self.all_fresh_now = oldest == 0
 
     def _drain_ready(self, deadline: float, spin_end: float) -> None:
         """``drain`` on sockets: one ``poll`` says which buses have frames (one
@@ -315,7 +348,7 @@ class RobotBus:
         except codec.FrameError:
             dev.decode_errors += 1
             return
-        if value.counter != self.counter:
+        if value[-1] != self.counter:
             dev.stale_frames += 1
             return
         if dev.rx_mask & part.bit:
@@ -329,19 +362,24 @@ class RobotBus:
     # ------------------------------------------------------------- outputs
     def sensors(self, t: float) -> SensorData:
         """SensorData from the latest values (held when a device is stale)."""
-        q = np.zeros(N_JOINTS)
-        qd = np.zeros(N_JOINTS)
-        tau = np.zeros(N_JOINTS)
-        for m in self.motors:
-            if m is not None:
-                q[m.index], qd[m.index], tau[m.index] = m.q, m.qd, m.tau
-        left = self.ft["left"][0].wrench() if "left" in self.ft else Wrench.zero()
-        right = self.ft["right"][0].wrench() if "right" in self.ft else Wrench.zero()
+        if self._all_motors:
+            ms = self.motors
+            q = np.array([m.q for m in ms])
+            qd = np.array([m.qd for m in ms])
+            tau = np.array([m.tau for m in ms])
+        else:
+            q = np.zeros(N_JOINTS)
+            qd = np.zeros(N_JOINTS)
+            tau = np.zeros(N_JOINTS)
+            for m in self.motors:
+                if m is not None:
+                    q[m.index], qd[m.index], tau[m.index] = m.q, m.qd, m.tau
+        ft = self.ft
+        left = ft["left"][0].wrench() if "left" in ft else Wrench.zero()
+        right = ft["right"][0].wrench() if "right" in ft else Wrench.zero()
         imu = self.imu.data() if self.imu is not None else ImuData(
             np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3))
-        fresh = all(d.age_ticks == 0 for d in self.devices)
-        return SensorData(t=t, q=q, qd=qd, tau=tau, ft_left=left, ft_right=right, imu=imu,
-                          fresh=fresh)
+        return SensorData(t, q, qd, tau, left, right, imu, self.max_age_ticks == 0)
 
     def health(self) -> BusHealth:
         devices = tuple(DeviceHealth(d.label, d.kind, d.spec.bus, d.node, d.age_ticks == 0

@@ -7,7 +7,9 @@ robot, or python-can ``virtual`` in tests). Tests wrap it to inject faults (NaN
 samples, out-of-range joints) without touching the drivers.
 
 Per-tick queries read the device objects' attributes directly (no allocation of
-the ``BusHealth`` snapshot, which is built only once a second for the status).
+the ``BusHealth`` snapshot, which is built only once a second for the status), and
+take the common answers from the summary the bus keeps when a tick closes
+(``RobotBus.max_age_ticks``, ``all_fresh_now``).
 """
 from __future__ import annotations
 
@@ -70,6 +72,8 @@ class CanRobotIO:
 
     # ---------------------------------------------------------------- queries
     def all_fresh(self) -> bool:
+        if self.bus.all_fresh_now:      # the drain's summary of the last tick
+            return True
         for d in self.devices:
             if d.age_ticks != 0 or not d.ever_fresh:
                 return False
@@ -80,6 +84,8 @@ class CanRobotIO:
 
     def stale(self, max_age_ticks: int) -> list[tuple[str, int]]:
         """Devices without a complete sample for more than ``max_age_ticks`` ticks."""
+        if self.bus.max_age_ticks <= max_age_ticks:   # the drain's summary: none
+            return []
         out = []
         for d in self.devices:
             if d.age_ticks > max_age_ticks:

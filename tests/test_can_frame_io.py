@@ -228,3 +228,73 @@ def test_echo_filter_drops_only_the_own_direction_in_private_netns(tmp_path):
     assert [a for a, _, f in got_d if not f] == host_ids
     assert (0x005, [1], F_EXTENDED) in got_d and (err_arb, list(err_data), F_ERROR) in got_d
     assert len(got_d) == len(host_ids) + 2
+
+
+def test_python_can_io_sender_sends_the_frame_of_its_id_and_checks_the_length():
+    ch = f"fio-{random.randrange(1 << 30)}"
+    a = can.Bus(interface="virtual", channel=ch, ignore_config=True)
+    b = can.Bus(interface="virtual", channel=ch, ignore_config=True)
+    try:
+        fa, fb = PythonCanIO(a), PythonCanIO(b)
+        cmd_id = p.frame_id(p.Func.MOTOR_CMD, 4)
+        send = fa.sender(cmd_id, 8)
+        one = codec.encode_motor_cmd(0.5, -1.0, 300.0, 4.0, 12.0, 3)
+        two = codec.encode_motor_cmd(-0.5, 1.0, 60.0, 2.0, -1.0, 4)
+        send(one)
+        send(two, 0.0)                      # the bound message is not aliased
+        assert fb.recv() == (cmd_id, one, 0)
+        assert fb.recv() == (cmd_id, two, 0)
+        with pytest.raises(ValueError, match="7 data bytes, sender for 8"):
+            send(one[:7])
+        assert fb.recv() is None
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+SENDER = textwrap.dedent(r'''
+    import json, socket, struct, time
+    import can
+    from can.interfaces.udp_multicast.utils import pack_message
+    from drivers import codec
+    from drivers import protocol as p
+    from drivers.bus_config import load_bus_config
+    from drivers.factory import open_buses, close_buses
+    from drivers.frame_io import frame_io
+    cfg = load_bus_config(sys_argv_buses).with_ports(47300)
+    spec = cfg.buses[0]
+    a = open_buses(cfg)
+    fa = frame_io(a[spec.name], spec.interface, spec.channel, spec.port, spec.fd)
+    cap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)      # a raw member of the group
+    cap.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+    cap.bind(("", spec.port))
+    cap.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP,
+                   struct.pack("4sl", socket.inet_aton(spec.channel), socket.INADDR_ANY))
+    cap.settimeout(2.0)
+    out = {"kind": type(fa).__name__, "same": [], "bad_len": ""}
+    frames = [(p.SYNC_ID, codec.encode_sync(9)),
+              (p.frame_id(p.Func.MOTOR_CMD, 2), codec.encode_motor_cmd(0.1, 0.2, 100.0, 3.0, -4.0, 9)),
+              (p.frame_id(p.Func.MOTOR_CMD, 2), codec.encode_motor_cmd(-0.1, 0.0, 0.0, 0.0, 40.0, 10))]
+    senders = {}
+    for arb, data in frames:
+        send = senders.setdefault(arb, fa.sender(arb, len(data)))
+        send(data, 0.0)
+        via_sender = cap.recv(4096)
+        fa.send(arb, data)
+        via_send = cap.recv(4096)
+        ref = pack_message(can.Message(arbitration_id=arb, is_extended_id=False, data=data))
+        out["same"].append([via_sender == ref, via_send == ref])
+    try:
+        senders[p.SYNC_ID](b"\x01\x02")
+    except ValueError as e:
+        out["bad_len"] = str(e)
+    fa.close(); close_buses(a); cap.close()
+    print(json.dumps(out))
+''')
+
+
+def test_udp_multicast_sender_datagrams_are_python_cans_bytes_in_private_netns(tmp_path):
+    res = _run_script_in_netns(tmp_path, "snd.py", SENDER)
+    assert res["kind"] == "UdpMulticastIO"
+    assert res["same"] == [[True, True]] * 3
+    assert "2 data bytes, sender for 1" in res["bad_len"]

@@ -22,6 +22,7 @@ from drivers.errors import BusState
 from drivers.factory import close_buses, open_buses
 from drivers.robot_bus import RobotBus
 from hil.control.types import JOINT_NAMES, JointCommands, JointMode
+from hil.robot_io import CanRobotIO
 from sim_target.can_emulator import (CanEmulator, DeviceFault, EmulatorConfig,
                                      ErrorFrameFault, FaultSpec, LatencySpec, NoiseSpec,
                                      Window)
@@ -288,10 +289,16 @@ def test_silenced_device_goes_stale_then_recovers():
         assert not sensors[-1].fresh and d.age_ticks == 11 and not d.fresh
         q_held = sensors[-1].q[JOINT_NAMES.index("r_knee")]
         assert sensors[-5].q[JOINT_NAMES.index("r_knee")] == q_held
+        assert host.max_age_ticks == 11 and not host.all_fresh_now
+        robot = CanRobotIO(host)        # its per-tick queries read the tick's summary
+        assert robot.stale(10) == [("r_knee", 11)] and robot.stale(11) == []
+        assert not robot.all_fresh() and robot.missing() == ("r_knee",)
         sensors = run(host, impedance(), 40, 60)
         d = host.health().device("r_knee")
         assert sensors[-1].fresh and d.fresh and d.missed_ticks == 31
         assert host.health().device("l_knee").missed_ticks == 0
+        assert host.max_age_ticks == 0 and host.all_fresh_now
+        assert robot.all_fresh() and robot.stale(0) == [] and robot.missing() == ()
 
 
 def test_delayed_frames_arrive_with_old_counters_and_are_stale():

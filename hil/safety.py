@@ -19,6 +19,10 @@ Checks:
   no sequence of steps within the robot's limits can capture the CP.
 The control core's ``ControllerError`` (NaN, estimator failure) is turned into a
 FAULT by the loop itself.
+
+Every tick runs these checks, so each is one vectorised test for the common case
+(all finite, nothing beyond a limit) and the loop that names the joint or field runs
+only once something is wrong; the answers are the same either way.
 """
 from __future__ import annotations
 
@@ -76,6 +80,7 @@ class SafetyMonitor:
         self.q_hi = np.asarray(q_hi, dtype=float) + spec.joint_margin_rad
         self.d_inf = capture_distance_inf(params)
         self.cp_limit = spec.cp_fall_factor * self.d_inf
+        self._sat_lim = 0.99 * self.tau_lim
         self._sat = np.zeros(N_JOINTS, dtype=np.int64)
         self.checks = 0
 
@@ -95,6 +100,13 @@ class SafetyMonitor:
         return None
 
     def check_sensors(self, s: SensorData) -> str | None:
+        try:
+            if np.isfinite(np.concatenate((s.q, s.qd, s.tau, s.ft_left.force, s.ft_left.torque,
+                                           s.ft_right.force, s.ft_right.torque,
+                                           s.imu.quat_wxyz, s.imu.gyro, s.imu.accel))).all():
+                return None
+        except (ValueError, TypeError):     # odd shapes: the field-by-field check says
+            pass
         for name, v in (("q", s.q), ("qd", s.qd), ("tau", s.tau), ("ft_left.force", s.ft_left.force),
                         ("ft_left.torque", s.ft_left.torque), ("ft_right.force", s.ft_right.force),
                         ("ft_right.torque", s.ft_right.torque), ("imu.quat", s.imu.quat_wxyz),
@@ -108,12 +120,15 @@ class SafetyMonitor:
     # ----------------------------------------------------------------- outputs
     def check_output(self, s: SensorData, cmd: JointCommands, tel: Telemetry) -> str | None:
         self.checks += 1
-        for name in ("q_des", "qd_des", "kp", "kd", "tau_ff"):
-            v = getattr(cmd, name)
-            if not np.all(np.isfinite(v)):
-                i = int(np.flatnonzero(~np.isfinite(v))[0])
-                return f"non-finite command: {name} {JOINT_NAMES[i]} = {v[i]}"
-        over = np.abs(cmd.tau_ff) > self.tau_lim
+        tau_ff = cmd.tau_ff
+        if not np.isfinite(np.concatenate((cmd.q_des, cmd.qd_des, cmd.kp, cmd.kd,
+                                           tau_ff))).all():
+            for name in ("q_des", "qd_des", "kp", "kd", "tau_ff"):
+                v = getattr(cmd, name)
+                if not np.all(np.isfinite(v)):
+                    i = int(np.flatnonzero(~np.isfinite(v))[0])
+                    return f"non-finite command: {name} {JOINT_NAMES[i]} = {v[i]}"
+        over = np.abs(tau_ff) > self.tau_lim
         if over.any():
             i = int(np.flatnonzero(over)[0])
             return (f"torque limit: commanded tau_ff {JOINT_NAMES[i]} = {cmd.tau_ff[i]:.1f} N*m "
@@ -125,11 +140,12 @@ class SafetyMonitor:
             m = self.spec.joint_margin_rad
             return (f"joint limit: {JOINT_NAMES[i]} = {q[i]:.3f} rad outside "
                     f"[{self.q_lo[i] + m:.3f}, {self.q_hi[i] - m:.3f}] (+-{m:g} margin)")
-        sat = np.abs(s.tau) >= 0.99 * self.tau_lim
-        self._sat = np.where(sat, self._sat + 1, 0)
+        sat = self._sat
+        sat += 1                                     # consecutive saturated ticks
+        sat *= np.abs(s.tau) >= self._sat_lim        # ... reset where not saturated
         n = self.spec.torque_saturation_ticks
-        if (self._sat >= n).any():
-            i = int(np.argmax(self._sat))
+        if sat.max() >= n:
+            i = int(np.argmax(sat))
             return (f"torque limit: {JOINT_NAMES[i]} saturated at {s.tau[i]:.1f} N*m "
                     f"(limit {self.tau_lim[i]:g}) for {n} ticks")
         tilt = tilt_rad(s.imu.quat_wxyz)

@@ -111,7 +111,7 @@ class StateMachine:
         self.rate_hz = rate_hz
         self.sim_commands = sim_commands
         self._log = log
-        self.state = State.INIT
+        self.state = State.INIT           # (sets output / monitored, asked every tick)
         self.fault_reason = ""
         self.transitions: list[Transition] = []
         self.extra_faults: list[str] = []   # reasons seen while already faulted
@@ -132,12 +132,22 @@ class StateMachine:
 
     # ------------------------------------------------------------ helpers
     @property
+    def state(self) -> State:
+        return self._state
+
+    @state.setter
+    def state(self, s: State) -> None:
+        self._state = s
+        self._output = Output.CONTROL if s in CONTROL_STATES else Output.SAFE
+        self._monitored = s in MONITORED_STATES
+
+    @property
     def output(self) -> Output:
-        return Output.CONTROL if self.state in CONTROL_STATES else Output.SAFE
+        return self._output
 
     @property
     def monitored(self) -> bool:
-        return self.state in MONITORED_STATES
+        return self._monitored
 
     @property
     def state_code(self) -> ControllerState:

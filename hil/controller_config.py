@@ -26,6 +26,7 @@ LIMITS = {
     "landing_tilt": (0.0, 0.5),
     "landing_travel_m": (0.0, 1.0),
     "touchdown_blend_s": (0.0, 0.5),
+    "touchdown_blend_vz": (0.0, 2.0),
     "landing_cop_range": (0.0, 0.1),
     "cps_resync_error": (0.0, 1.0),
     "fdc_time_constant": (0.05, 100.0),

@@ -455,17 +455,22 @@ class WalkingController:
         beside the point). Switching it to the anchor in one tick would extend or shift
         the stiff, loaded leg by that much in 2 ms and kick the body (after a 25 Ns push
         the kick launched the robot). The offset command - anchor fades out with a
-        half-cosine over `touchdown_blend_s` (continuous in value and rate at both ends)."""
+        half-cosine (continuous in value and rate at both ends): horizontally over
+        `touchdown_blend_s`, vertically over at least that and slowly enough that the
+        loaded leg extends at no more than about `touchdown_blend_vz` (a foot that met
+        the ground 5 cm early otherwise still pushed the body off the ground)."""
         f, t0, off = self._td_blend
         T = self.p.touchdown_blend_s
+        Tz = max(T, abs(off[2]) / self.p.touchdown_blend_vz) if self.p.touchdown_blend_vz > 0 else T
         tau = t - t0
-        if tau >= T or (self._step_base is not None and not self._touchdown and self.plan.segments[self.k].swing == f):
+        if tau >= max(T, Tz) or (self._step_base is not None and not self._touchdown and self.plan.segments[self.k].swing == f):
             self._td_blend = None
             return fc
-        w = 0.5 * (1.0 + math.cos(math.pi * tau / T))
+        w = 0.5 * (1.0 + math.cos(math.pi * min(tau, T) / T))
+        wz = 0.5 * (1.0 + math.cos(math.pi * min(tau, Tz) / Tz))
         fc = list(fc)
         a = fc[f]
-        fc[f] = (a[0] + w * off[0], a[1] + w * off[1], a[2] + w * off[2])
+        fc[f] = (a[0] + w * off[0], a[1] + w * off[1], a[2] + wz * off[2])
         return fc
 
     def _adjust_step(self, k: int, t: float, est: Estimate, czmp, dP) -> None:

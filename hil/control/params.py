@@ -46,6 +46,7 @@ class ControllerParams:
     cps_resync_error: float = 0.05      # m, CP error that re-seeds the CPS at support changes (0 = never)
     landing_travel_m: float = 0.05      # m, a contact this far from the landing target is not touchdown
     touchdown_blend_s: float = 0.1      # s, the landing foot's command joins its anchor smoothly (0 = at once)
+    touchdown_blend_vz: float = 0.15    # m/s, mean rate of the vertical part of that blend (0 = no limit)
     landing_tilt: float = 0.05          # rad, sole tilt beyond which its CoP is kept central
     landing_cop_range: float = 0.02     # m
     use_step_time: bool = True

@@ -5,7 +5,18 @@ and LCM inside a private network namespace, the robot standing then walking in
 place for the whole run.
 
     python bench/bench_hil.py [--duration 60] [--rates 250,333.333,750,1000] [--sweep-duration 15]
+                              [--floor-duration 60]
     python bench/bench_hil.py --spy-log RUN.lcmlog       # only the decoded channel list
+
+0. The machine floor: before anything else runs, a pure probe (no controller, no
+   fake robot) -- one thread with the controller's real-time set-up (SCHED_FIFO
+   priority, CPU, mlockall, timer slack, CPU latency request from
+   ``config/controller_process.toml``), sleeping to absolute 2 ms deadlines for
+   ``--floor-duration`` s, then to 1 ms deadlines as long: wake-up lateness p50 / p99 /
+   p99.9 / max and the deadlines missed by more than one period (and by more than
+   half of one). What the machine does to a thread that only sleeps is a floor for
+   the loop's overruns: after the 500 Hz run the probe's wake-ups later than that
+   run's slack (period - busy p50) are set against its overruns.
 
 1. 500 Hz for ``--duration`` s: tick busy time (read .. LCM: the whole tick's work)
    and the core's compute time (estimate + control + safety), lateness after each
@@ -316,6 +327,92 @@ def attribute(overrun_at: list, sim_spans: list, period_s: float, sampler: Steal
             "own": len(overrun_at) - machine - machine_chain, "near_steal": steal}
 
 
+# ====================================================================== machine floor
+def _process_realtime() -> dict:
+    with open(CONFIG / "controller_process.toml", "rb") as fh:
+        return tomllib.load(fh)["realtime"]
+
+
+def floor_probe(period_us: float, duration_s: float) -> dict:
+    """The probe itself (run in a child process: its scheduling must not leak into the
+    benchmark): the controller's real-time set-up, then absolute-deadline sleeps
+    (``clock_nanosleep(TIMER_ABSTIME)``, no spin) for ``duration_s``; a deadline
+    missed by more than a period skips the periods it lost, as the loop does."""
+    import gc
+    from dataclasses import fields
+
+    from hil.controller_process import AbsoluteSleeper, Histogram, RealtimeSpec, setup_realtime
+    rt = _process_realtime()
+    spec = RealtimeSpec(**{f.name: rt[f.name] for f in fields(RealtimeSpec) if f.name in rt})
+    report = setup_realtime(spec)
+    sleeper = AbsoluteSleeper(0.0)
+    hist = Histogram()
+    period = int(round(period_us * 1000))
+    now = time.monotonic_ns
+    gc.collect()
+    gc.disable()
+    deadline = now() + period
+    end = deadline + int(duration_s * 1e9)
+    missed = half = skipped = 0
+    while deadline < end:
+        sleeper.sleep_until(deadline)
+        late = now() - deadline
+        hist.add(late * 1e-3)
+        deadline += period
+        if late > period // 2:
+            half += 1
+        if late > period:
+            missed += 1
+            n = late // period
+            deadline += n * period
+            skipped += n
+    gc.enable()
+    p50, p99, p999 = hist.percentiles((50, 99, 99.9))
+    return {"period_us": period_us, "duration_s": duration_s, "wakeups": hist.n,
+            "lateness_us": {"p50": p50, "p99": p99, "p99.9": p999, "max": round(hist.max, 1)},
+            "missed": missed, "missed_pct": round(100.0 * missed / max(1, hist.n), 4),
+            "late_half_period": half,
+            "late_half_period_pct": round(100.0 * half / max(1, hist.n), 4),
+            "skipped_periods": skipped, "setup": report,
+            "hist": {str(i): int(c) for i, c in enumerate(hist.h) if c},
+            "hist_fine_us": hist.fine, "hist_coarse_us": hist.COARSE_US}
+
+
+def run_floor(period_us: float, duration_s: float) -> dict:
+    """``floor_probe`` in a child process (``--floor-probe``); its JSON result."""
+    out = {"loadavg_start": _loadavg()}
+    r = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--floor-probe",
+                        f"{period_us:g},{duration_s:g}"], capture_output=True, text=True,
+                       timeout=duration_s + 60, cwd=ROOT)
+    if r.returncode != 0:
+        raise RuntimeError(f"floor probe failed ({r.returncode}): {r.stderr.strip()[-500:]}")
+    out.update(json.loads(r.stdout.strip().splitlines()[-1]))
+    out["loadavg_end"] = _loadavg()
+    return out
+
+
+def floor_fraction_above(floor: dict, us: float) -> float:
+    """% of the probe's wake-ups later than ``us`` (from its histogram, bin edges)."""
+    fine, coarse = floor["hist_fine_us"], floor["hist_coarse_us"]
+    n = above = 0
+    for k, c in floor["hist"].items():
+        i = int(k)
+        lo = i if i < fine else fine + (i - fine) * coarse
+        n += c
+        if lo >= us:
+            above += c
+    return 100.0 * above / max(1, n)
+
+
+def describe_floor(f: dict) -> str:
+    lt = f["lateness_us"]
+    return (f"    {f['period_us'] / 1000:g} ms deadlines, {f['duration_s']:g} s: {f['wakeups']} wake-ups, "
+            f"lateness p50 {lt['p50']:.0f} / p99 {lt['p99']:.0f} / p99.9 {lt['p99.9']:.0f} / max "
+            f"{lt['max']:.0f} us; missed by > 1 period {f['missed']} ({f['missed_pct']:.3f} %), by > half "
+            f"a period {f['late_half_period']} ({f['late_half_period_pct']:.3f} %); load average "
+            f"{f['loadavg_start']} .. {f['loadavg_end']}")
+
+
 def _loadavg() -> str:
     with open("/proc/loadavg") as fh:
         return " ".join(fh.read().split()[:3])
@@ -499,6 +596,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="other rates to try (Hz, comma-separated; 500 is the main run)")
     ap.add_argument("--sweep-duration", type=float, default=15.0, help="s per other rate")
     ap.add_argument("--no-sweep", action="store_true")
+    ap.add_argument("--floor-duration", type=float, default=60.0,
+                    help="s per machine-floor probe (2 ms, then 1 ms deadlines); 0 = skip")
+    ap.add_argument("--floor-probe", default=None, help=argparse.SUPPRESS)   # internal
     ap.add_argument("--workdir", default=None, help="keep configs, logs and outputs here")
     ap.add_argument("--spy-log", default=None, metavar="LCMLOG",
                     help="only decode this log as lcm-spy would (no run)")
@@ -510,6 +610,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     a = build_parser().parse_args(argv)
+    if a.floor_probe:                       # the child of run_floor
+        period_us, duration_s = (float(x) for x in a.floor_probe.split(","))
+        print(json.dumps(floor_probe(period_us, duration_s), separators=(",", ":")))
+        return 0
     if a.spy_log:
         cmd, table = spy_decode(Path(a.spy_log), a.cache_dir)
         print(f"hil spy, headless: {cmd}")
@@ -517,6 +621,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not 1.0 <= a.duration <= 3600 or not 1.0 <= a.sweep_duration <= 3600:
         raise SystemExit("--duration and --sweep-duration must be in 1..3600 s")
+    if not (a.floor_duration == 0 or 1.0 <= a.floor_duration <= 3600):
+        raise SystemExit("--floor-duration must be 0 or in 1..3600 s")
     rates = [] if a.no_sweep else [float(x) for x in a.rates.split(",") if x.strip()]
     if any(not 50 <= r <= 2000 for r in rates):
         raise SystemExit("--rates must be within 50..2000 Hz (the loop's limits)")
@@ -526,6 +632,22 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.monotonic()
     print(f"bench_hil: controller + fake robot in real time, private network namespace, "
           f"{os.cpu_count()} CPUs; work dir {work}", flush=True)
+    floors = []
+    if a.floor_duration > 0:
+        rt = _process_realtime()
+        print(f"machine floor (no controller, no fake robot: one thread, SCHED_FIFO "
+              f"{rt['fifo_priority']} on CPU {rt['cpu']}, mlockall, CPU latency request "
+              f"{rt.get('cpu_latency_us', -1)} us, sleeping to absolute deadlines):", flush=True)
+        for period_us in (2000.0, 1000.0):
+            try:
+                f = run_floor(period_us, a.floor_duration)
+            except (RuntimeError, subprocess.TimeoutExpired, ValueError) as e:
+                print(f"    {period_us / 1000:g} ms: probe failed: {e}", flush=True)
+                continue
+            floors.append(f)
+            print(describe_floor(f), flush=True)
+        if floors:
+            print(f"    (real-time set-up of the probe: {'; '.join(floors[0]['setup'])})", flush=True)
     log = work / "run500.lcmlog"
     try:
         main_run = run_once(500.0, a.duration, work / "rate500", log, False)
@@ -536,6 +658,15 @@ def main(argv: list[str] | None = None) -> int:
     print("\n".join(describe(main_run)), flush=True)
     print(f"    real-time set-up: controller: {main_run['controller_rt']}; fake robot: "
           f"{main_run['sim_sched'] or 'default'}", flush=True)
+    floor2 = next((f for f in floors if f["period_us"] == 2000.0), None)
+    if floor2 is not None:
+        slack = 2000.0 - main_run["busy_us"]["p50"]
+        main_run["floor_pct_beyond_slack"] = round(floor_fraction_above(floor2, slack), 4)
+        print(f"    machine floor for this loop: {main_run['floor_pct_beyond_slack']:.3f} % of the "
+              f"probe's 2 ms wake-ups were later than this run's slack (2000 - busy p50 "
+              f"{main_run['busy_us']['p50']:.0f} = {slack:.0f} us): the overruns the machine alone "
+              f"would cause, against the loop's {main_run['overrun_pct']:.3f} %; missed by > 1 period: "
+              f"{floor2['missed_pct']:.3f} %", flush=True)
     sweep = [main_run]
     for rate in rates:
         if abs(rate - 500.0) < 1e-9:
@@ -550,15 +681,26 @@ def main(argv: list[str] | None = None) -> int:
         sweep.append(r)
     sweep.sort(key=lambda r: r["rate_hz"])
     ok = [r["rate_hz"] for r in sweep if r.get("sustained")]
-    print("\nrate sweep (overruns %, faults, sustained):")
+    print("\nrate sweep (overruns %, faults, sustained"
+          + ("; machine floor: % of the probe's wake-ups later than the run's slack, "
+             "period - busy p50, from the 2 ms probe up to 500 Hz, the 1 ms one above"
+             if floors else "") + "):")
+    by_period = {f["period_us"]: f for f in floors}
     for r in sweep:
         if "error" in r:
             print(f"  {r['rate_hz']:8.3f} Hz: run failed: {r['error']}")
             continue
+        fl = by_period.get(2000.0 if r["rate_hz"] <= 500.0 else 1000.0)
+        if fl is not None:
+            r["floor_pct_beyond_slack"] = round(floor_fraction_above(
+                fl, 1e6 / r["rate_hz"] - r["busy_us"]["p50"]), 4)
+        floor_txt = (f", machine floor {r['floor_pct_beyond_slack']:.3f} %"
+                     if "floor_pct_beyond_slack" in r else "")
         print(f"  {r['rate_hz']:8.3f} Hz: {r['overruns']:6d} overruns of {r['ticks']:6d} ticks "
               f"({r['overrun_pct']:.3f} %), busy p99 {r['busy_us']['p99']:.0f} us, lateness p99 "
               f"{r['lateness_us']['p99']:.0f} us, faults {r['faults']}, other load "
-              f"{r['cpu_others']:.2f} CPUs: {'yes' if r['sustained'] else 'no'}")
+              f"{r['cpu_others']:.2f} CPUs, load average {r['loadavg_start']}{floor_txt}: "
+              f"{'yes' if r['sustained'] else 'no'}")
     best = max(ok) if ok else None
     print(f"highest rate sustained with <= {MAX_OVERRUN_PCT} % overruns and no fault: "
           + (f"{best:g} Hz" if best else "none of the rates tried"))
@@ -576,7 +718,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"bench_hil: done in {time.monotonic() - t0:.0f} s")
     if a.json:
         print(json.dumps({"main": main_run, "sweep": sweep, "highest_sustained_hz": best,
-                          "spy": spy}, separators=(",", ":")))
+                          "spy": spy, "floor": [{k: v for k, v in f.items() if k != "hist"}
+                                                for f in floors]}, separators=(",", ":")))
     return 0
 
 

@@ -62,3 +62,37 @@ def test_late_touchdown_keeps_reaching_down_until_contact():
     assert np.all(np.diff(zs) < 0) or zs[-1] == -0.06
     assert zs[49] == np.clip(zs[49], z_end - 0.1 * 0.1 - 1e-6, z_end - 0.1 * 0.1 + 1e-6)
     assert zs.min() >= -0.06 - 1e-12                         # bounded below the ground
+
+
+def _blend_run(off, T=0.1, vz=0.15):
+    """The landing foot's command from touchdown on (anchor at the origin), tick by tick."""
+    import dataclasses
+    import math
+
+    from hil.control.controller import WalkingController
+    from hil.controller_config import load_controller_params
+    p = dataclasses.replace(load_controller_params(), touchdown_blend_s=T, touchdown_blend_vz=vz)
+    c = WalkingController(p)
+    c._step_base = None
+    c._td_blend = (0, 1.0, off)
+    out = []
+    anchor = (0.0, 0.0, 0.0)
+    for i in range(int(round(1.0 / DT))):
+        fc = c._blend_touchdown(1.0 + i * DT, [anchor, (0.0, -0.2, 0.0)]) if c._td_blend else [anchor]
+        out.append(fc[0])
+    return np.array(out), math
+
+
+def test_touchdown_command_joins_the_anchor_smoothly():
+    """At touchdown the command starts where the swing command was (no jump), ends on
+    the anchor, and moves there with bounded rate: horizontally within
+    touchdown_blend_s, vertically no faster than about touchdown_blend_vz."""
+    off = (-0.02, 0.04, 0.05)           # an early, pushed landing: still 5 cm up
+    p, math = _blend_run(off)
+    assert np.allclose(p[0], off)
+    assert np.allclose(p[int(0.1 / DT) + 1, :2], 0.0, atol=1e-9)       # xy joined after 0.1 s
+    tz = 0.05 / 0.15
+    assert p[int(0.9 * tz / DT), 2] > 0.0 and np.allclose(p[int(tz / DT) + 1:], 0.0, atol=1e-9)
+    v = np.abs(np.diff(p, axis=0)) / DT
+    assert v[:, 2].max() <= math.pi / 2 * 0.15 * 1.01                    # half-cosine peak rate
+    assert v[:, 1].max() <= math.pi / 2 * 0.04 / 0.1 * 1.01

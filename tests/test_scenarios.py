@@ -82,7 +82,7 @@ def test_paper_lateral_push_survives_with_adjustors_and_falls_without():
 
 def test_terrain_with_low_blocks_survives_deterministically():
     """Forward walking over seeded random blocks (5 mm: the height this controller
-    manages on every seed; 2 cm is not yet survived, see the closing note)."""
+    manages on every seed; 2 cm only on some seeds, see the closing note)."""
     a = run_terrain(0.005, 10, 0.15, opts=ScenarioOptions(seed=2))
     assert a.survived, a.reason
     assert a.extra["blocks"] > 0 and a.distance_m > 1.0
@@ -102,3 +102,18 @@ def test_small_lateral_push_just_after_lift_off_survives():
     # swing foot up and lifted the stance foot (fell at 15 Ns)
     r = run_push("left", 15.0, phase=0.05, opts=ScenarioOptions())
     assert r.survived, r.reason
+
+
+def test_forward_push_of_30_ns_at_mid_single_support_survives():
+    # the pushed body pitches forward and the swing foot meets the ground ~5 cm before
+    # its command comes down: touchdown waited for the command (the stiff leg kept
+    # pressing the foot down), then the command jumped to the ground in one tick, and
+    # the robot was launched (fell from 25 Ns on)
+    r = run_push("forward", 30.0, opts=ScenarioOptions())
+    assert r.extra["pushed"] and r.survived, r.reason
+
+
+def test_terrain_with_2_cm_blocks_survives_a_seed_that_used_to_fall():
+    r = run_terrain(0.02, 20, 0.15, opts=ScenarioOptions(seed=1))
+    assert r.survived, r.reason
+    assert r.steps_completed >= 20 and r.extra["blocks"] > 0

@@ -427,6 +427,8 @@ class WalkingController:
         self._late = 0.0
         self.resync_cps(t, est)
         sw = seg.swing
+        if self._td_blend is not None and self._td_blend[0] == sw:
+            self._td_blend = None          # a foot that lifts off starts its swing where it is
         self._lift_z = float(est.feet[sw][2])
         self.swing.start(t, tuple(float(v) for v in est.feet[sw]), seg.ssp_time)
 
@@ -463,7 +465,7 @@ class WalkingController:
         T = self.p.touchdown_blend_s
         Tz = max(T, abs(off[2]) / self.p.touchdown_blend_vz) if self.p.touchdown_blend_vz > 0 else T
         tau = t - t0
-        if tau >= max(T, Tz) or (self._step_base is not None and not self._touchdown and self.plan.segments[self.k].swing == f):
+        if tau >= max(T, Tz):
             self._td_blend = None
             return fc
         w = 0.5 * (1.0 + math.cos(math.pi * min(tau, T) / T))

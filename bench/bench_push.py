@@ -1,7 +1,7 @@
 """Push-recovery figures (not a test): survival over evenly spaced phases of single
 support, and the largest survived impulse per direction (and inward), in direct mode.
 
-    python bench/bench_push.py phases [--impulse-lateral 30 --impulse-forward 20]
+    python bench/bench_push.py phases [--impulse-lateral 30 --impulse-forward 20 --impulse-inward 20]
     python bench/bench_push.py max [--step 5]
     python bench/bench_push.py terrain [--height 0.02 --seeds 5]
 Prints one line per run and a summary; results relate to the LIP capturability bounds of
@@ -39,6 +39,8 @@ def main(argv=None) -> int:
     ap.add_argument("what", choices=["phases", "max", "terrain"])
     ap.add_argument("--impulse-lateral", type=float, default=30.0)
     ap.add_argument("--impulse-forward", type=float, default=20.0)
+    ap.add_argument("--impulse-inward", type=float, default=0.0,
+                    help="also lateral inward pushes (both sides) of this impulse over the phases; 0 = not")
     ap.add_argument("--step", type=float, default=5.0)
     ap.add_argument("--height", type=float, default=0.02)
     ap.add_argument("--seeds", type=int, default=5)
@@ -46,14 +48,18 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     with ProcessPoolExecutor(a.jobs) as ex:
         if a.what == "phases":
-            jobs = [(d, a.impulse_lateral if d in ("left", "right") else a.impulse_forward, round(f, 2), False)
-                    for d in ("left", "right", "forward") for f in PHASES]
+            kinds = [(d, a.impulse_lateral if d in ("left", "right") else a.impulse_forward, False)
+                     for d in ("left", "right", "forward")]
+            if a.impulse_inward > 0:
+                kinds += [(d, a.impulse_inward, True) for d in ("left", "right")]
+            jobs = [(d, J, round(f, 2), inward) for d, J, inward in kinds for f in PHASES]
             res = list(ex.map(_push, jobs))
-            for d in ("left", "right", "forward"):
-                rows = [r for r in res if r[0][0] == d]
+            for d, J, inward in kinds:
+                rows = [r for r in res if r[0][0] == d and r[0][3] == inward]
                 ok = sum(1 for r in rows if r[1])
                 fails = [r[0][2] for r in rows if not r[1]]
-                print(f"{d:8s} {rows[0][0][1]:.0f} Ns: survived {ok}/10 phases; failed at F = {fails}")
+                tag = f"{d}{' inward' if inward else ''}"
+                print(f"{tag:15s} {J:.0f} Ns: survived {ok}/10 phases; failed at F = {fails}")
         elif a.what == "max":
             w, m = math.sqrt(9.81 / 0.90), 80.0
             for d, inward in (("left", False), ("right", False), ("forward", False), ("backward", False),

@@ -117,3 +117,11 @@ def test_terrain_with_2_cm_blocks_survives_a_seed_that_used_to_fall():
     r = run_terrain(0.02, 20, 0.15, opts=ScenarioOptions(seed=1))
     assert r.survived, r.reason
     assert r.steps_completed >= 20 and r.extra["blocks"] > 0
+
+
+def test_forward_push_of_35_ns_survives_when_the_swing_foot_lands_early():
+    # after this push the swing foot is loaded ~5 cm before its command comes down;
+    # touchdown is taken from the measured foot height too (from the command alone,
+    # the leg kept pressing the foot into the ground and this push fell)
+    r = run_push("forward", 35.0, phase=0.35, opts=ScenarioOptions())
+    assert r.extra["pushed"] and r.survived, r.reason

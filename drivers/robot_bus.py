@@ -89,6 +89,11 @@ class _BusIo:
         self.last_send_error: str | None = None
         self.incomplete_ticks = self.overflow_ticks = 0
 
+    def send_failed(self, exc: Exception) -> None:
+        """Count a frame the bus refused to send (the tick goes on; health reports it)."""
+        self.send_errors += 1
+        self.last_send_error = str(exc)
+
     def on_error_frame(self, arbitration_id: int, data: bytes) -> None:
         info = decode_error_frame(arbitration_id, data)
         self.error_frames += 1
@@ -200,8 +205,7 @@ class RobotBus:
             try:
                 io.send_sync(payload, t)
             except can.CanError as exc:
-                io.send_errors += 1
-                io.last_send_error = str(exc)
+                io.send_failed(exc)
         self._pending = 0
         for io in self._io:
             io.missing = io.expected
@@ -230,8 +234,7 @@ class RobotBus:
             try:
                 send(payload, t)
             except can.CanError as exc:
-                io.send_errors += 1
-                io.last_send_error = str(exc)
+                io.send_failed(exc)
 
     def drain(self) -> None:
         """Receive until every expected frame of this tick is in or the deadline
@@ -423,8 +426,7 @@ class RobotBus:
         try:
             io.send(arbitration_id, payload, timeout=self._tx_timeout)
         except can.CanError as exc:
-            io.send_errors += 1
-            io.last_send_error = str(exc)
+            io.send_failed(exc)
 
     # ------------------------------------------------------------ lifetime
     def close(self) -> None:

@@ -4,6 +4,12 @@ support, and the largest survived impulse per direction (and inward), in direct 
     python bench/bench_push.py phases [--impulse-lateral 30 --impulse-forward 20 --impulse-inward 20]
     python bench/bench_push.py max [--step 5]
     python bench/bench_push.py terrain [--height 0.02 --seeds 5]
+    python bench/bench_push.py noise [--seeds 10]
+`noise`: the mid-single-support pushes (30 Ns lateral, 20 Ns forward - the paper's -
+35 Ns lateral, 30 Ns forward, 20 Ns inward) with sensor noise (`--noise-scale 1`) over
+noise seeds 0..N-1: a survival *rate* per push. A single seeded run sits on one side of
+a chaotic boundary (a few ms of touchdown timing decide some cases); the rate is the
+figure to compare variants with, as is terrain over many seeds.
 Prints one line per run and a summary; results relate to the LIP capturability bounds of
 DESIGN §5 for this robot (omega = 3.30 1/s, m = 80 kg).
 """
@@ -28,6 +34,16 @@ def _push(args):
     return args, r.survived, r.reason
 
 
+def _noisy_push(args):
+    direction, impulse, inward, seed = args
+    r = run_push(direction, impulse, phase=0.5, inward=inward, opts=ScenarioOptions(noise_scale=1.0, seed=seed))
+    return args, r.survived
+
+
+NOISY_PUSHES = [("left", 30.0, False), ("right", 30.0, False), ("forward", 20.0, False), ("left", 35.0, False),
+                ("right", 35.0, False), ("forward", 30.0, False), ("left", 20.0, True), ("right", 20.0, True)]
+
+
 def _terrain(args):
     h, seed = args
     r = run_terrain(h, 20, 0.15, opts=ScenarioOptions(seed=seed))
@@ -36,7 +52,7 @@ def _terrain(args):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("what", choices=["phases", "max", "terrain"])
+    ap.add_argument("what", choices=["phases", "max", "terrain", "noise"])
     ap.add_argument("--impulse-lateral", type=float, default=30.0)
     ap.add_argument("--impulse-forward", type=float, default=20.0)
     ap.add_argument("--impulse-inward", type=float, default=0.0,
@@ -73,6 +89,14 @@ def main(argv=None) -> int:
                 tag = f"{d}{' inward' if inward else ''}"
                 print(f"{tag:16s} largest survived impulse {best:.0f} Ns at mid single support "
                       f"(CP jump {best / (m * w):.3f} m); first failure at {J:.0f} Ns")
+        elif a.what == "noise":
+            jobs = [(d, J, inward, s) for d, J, inward in NOISY_PUSHES for s in range(a.seeds)]
+            res = list(ex.map(_noisy_push, jobs))
+            for d, J, inward in NOISY_PUSHES:
+                ok = sum(1 for r in res if r[0][:3] == (d, J, inward) and r[1])
+                tag = f"{d}{' inward' if inward else ''}"
+                print(f"{tag:15s} {J:.0f} Ns at mid single support, noise 1: survived {ok}/{a.seeds} noise seeds")
+            print(f"survived {sum(1 for r in res if r[1])}/{len(res)} runs")
         else:
             res = list(ex.map(_terrain, [(a.height, s) for s in range(a.seeds)]))
             for (h, s), ok, why, steps in res:

@@ -125,3 +125,11 @@ def test_forward_push_of_35_ns_survives_when_the_swing_foot_lands_early():
     # the leg kept pressing the foot into the ground and this push fell)
     r = run_push("forward", 35.0, phase=0.35, opts=ScenarioOptions())
     assert r.extra["pushed"] and r.survived, r.reason
+
+
+def test_inward_push_of_20_ns_survives_with_a_short_last_swing():
+    # stance foot on the push side: the swing foot may not cross, so the catch is the
+    # next step; the step time adjustor may cut the remaining swing to 0.18 s
+    # (adjust.min_remaining) - with 0.22 s this push fell
+    r = run_push("right", 20.0, inward=True, opts=ScenarioOptions())
+    assert r.extra["pushed"] and r.survived, r.reason

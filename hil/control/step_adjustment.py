@@ -62,7 +62,7 @@ def d_dT_for(xi: Point, P: Point, dP: Point, w: float, dT: float) -> float:
 @dataclass(frozen=True)
 class AdjustorLimits:
     min_step_time: float = 0.4        # s, single + double support of one step
-    min_remaining: float = 0.22       # s, swing time a step needs to land anywhere
+    min_remaining: float = 0.18       # s, swing time a step needs to land anywhere
     max_delay: float = 0.3            # s, longest lengthening of a step
     max_step_length: float = 0.35     # m, |landing x - stance x|
     min_step_width: float = 0.16      # m, |landing y - stance y| (no leg crossing)

@@ -198,7 +198,10 @@ def _scenario_over_can(a) -> int:
          "max_delta_xi_eos_m": r.get("max_delta_xi_eos_m"), "fault_reason": r.get("fault_reason"),
          "loop": r.get("loop")}
     if a.scenario == "push":
-        d.update({"impulse_ns": a.impulse, "direction": a.direction, "phase": a.phase})
+        d.update({"impulse_ns": a.impulse, "direction": a.direction, "phase": a.phase, "inward": False,
+                  "ablation": "none", "pushed": bool(r.get("sim_commands")),
+                  "max_delta_t_s": r.get("max_delta_t_s"), "steps_to_recover": r.get("steps_to_recover"),
+                  "czmp_saturated_s": r.get("czmp_saturated_s")})
     print(f"{a.scenario} over CAN: {'survived' if d['survived'] else 'FELL'}; steps {d['steps_completed']}, "
           f"max CP error {d['max_cp_error_m']} m, wall {d['wall_time_s']} s")
     if a.json:

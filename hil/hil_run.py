@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from hil import netns
+from hil.push_recovery import PushRecovery
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config"
@@ -529,12 +530,12 @@ def analyse_log(path: Path) -> dict:
     max_cp_err = 0.0
     truth_t = 0.0
     pushes = 0
-    # push-recovery figures as direct mode computes them (hil.scenarios.run_push) from the
-    # telemetry after the first simulation command: the time the cZMP was projected, and
-    # the steps until the CP error stays below 3 cm to the end of the run
+    # push-recovery figures as direct mode gives them (hil.scenarios.run_push), from the
+    # telemetry after the first simulation command: the time the cZMP was projected and
+    # the steps to recover
     max_dt = 0.0
     sat_s = 0.0
-    push_step = rec_step = None
+    recovery = PushRecovery()
     t_prev = None
     log = lcm.EventLog(str(path), "r")
     try:
@@ -560,14 +561,11 @@ def analyse_log(path: Path) -> dict:
                 if abs(m.delta_t) > abs(max_dt):
                     max_dt = m.delta_t
                 if pushes == 0:
-                    push_step = m.steps_completed
+                    recovery.pushed(m.steps_completed)
                 else:
                     if t_prev is not None and abs(m.dp_czmp[0]) + abs(m.dp_czmp[1]) > 1e-6:
                         sat_s += m.t - t_prev
-                    if err > 0.03:
-                        rec_step = None
-                    elif rec_step is None:
-                        rec_step = m.steps_completed
+                    recovery.update(err, m.steps_completed)
                 t_prev = m.t
     finally:
         log.close()
@@ -577,8 +575,7 @@ def analyse_log(path: Path) -> dict:
             "fallen_at_s": fallen_t, "sim_time_s": round(truth_t, 3),
             "max_delta_xi_eos_m": [round(v, 4) for v in max_dxi],
             "max_delta_t_s": round(max_dt, 4), "czmp_saturated_s": round(sat_s, 3) if pushes else 0.0,
-            "steps_to_recover": (rec_step - push_step) if pushes and rec_step is not None and push_step is not None
-            else None,
+            "steps_to_recover": recovery.steps_to_recover if pushes else None,
             "max_cp_error_m": round(max_cp_err, 4)}
 
 

@@ -18,6 +18,7 @@ from hil.control.controller import ControllerError, WalkingController
 from hil.control.footsteps import LEFT, RIGHT, Phase
 from hil.control.params import ControllerParams
 from hil.control.types import Gait, OperatorIntent, Telemetry
+from hil.push_recovery import PushRecovery
 from hil.controller_config import load_controller_params
 from sim_target.direct import DirectLoop
 from sim_target.robot_sim import RobotSim
@@ -253,19 +254,15 @@ def run_push(direction: str, impulse: float, push_duration: float = 0.1, phase: 
         swing_side = LEFT if inward else RIGHT
     else:
         swing_side = RIGHT   # sagittal: push during a right swing (left stance)
-    state = {"t_ssp": None, "k": None, "recover_t": None, "push_step": None, "ssp_len": None, "open": None}
+    state = {"t_ssp": None, "k": None, "ssp_len": None, "open": None}
+    recovery = PushRecovery()
     warmup = 4
 
     def tick(run: Run, loop):
         c = run.ctrl
         tm = c.telemetry
         if run.push_times:
-            # recovery: CP error below 3 cm for a whole step after the push
-            err = math.hypot(tm.cp[0] - tm.cp_ref[0], tm.cp[1] - tm.cp_ref[1])
-            if err > 0.03:
-                state["recover_t"] = None
-            elif state["recover_t"] is None:
-                state["recover_t"] = (loop.t, c.steps_completed)
+            recovery.update(math.hypot(tm.cp[0] - tm.cp_ref[0], tm.cp[1] - tm.cp_ref[1]), c.steps_completed)
             return
         seg = c.plan.segments[c.k]
         in_ssp = seg.phase == Phase.STEP and tm.support != 0 and seg.swing == swing_side
@@ -283,19 +280,15 @@ def run_push(direction: str, impulse: float, push_duration: float = 0.1, phase: 
             state["k"], state["t_ssp"] = c.k, loop.t
         if loop.t >= state["t_ssp"] + phase * state["ssp_len"]:
             _apply_push(run, impulse, direction, push_duration, loop.t)
-            state["push_step"] = c.steps_completed
+            recovery.pushed(c.steps_completed)
 
     intent = OperatorIntent(Gait.WALK, steps, 0.0)
     r.run(_walk_duration(p, steps, p.gait.step_time) + 1.0, lambda t: intent, tick)
-    rec = state["recover_t"]
-    steps_to_recover = None
-    if r.push_times and rec is not None and state["push_step"] is not None:
-        steps_to_recover = rec[1] - state["push_step"]
     res = r.result(steps, wall0, {
         "impulse_ns": impulse, "direction": direction, "phase": phase, "inward": inward,
         "ablation": opts.ablation, "pushed": bool(r.push_times),
         "max_delta_xi_eos_m": [float(r.max_dxi[0]), float(r.max_dxi[1])], "max_delta_t_s": float(r.max_dt),
-        "steps_to_recover": steps_to_recover, "czmp_saturated_s": r.saturated_s})
+        "steps_to_recover": recovery.steps_to_recover, "czmp_saturated_s": r.saturated_s})
     if not r.push_times and res.survived:
         res.survived, res.reason = False, "the push was never applied"
     return res

@@ -29,15 +29,11 @@ PHASES = [0.05 + 0.1 * i for i in range(10)]
 
 
 def _push(args):
-    direction, impulse, phase, inward = args
-    r = run_push(direction, impulse, phase=phase, inward=inward, opts=ScenarioOptions())
+    """(direction, impulse, phase, inward[, noise seed]): with a seed, sensor noise 1."""
+    direction, impulse, phase, inward, *seed = args
+    opts = ScenarioOptions(noise_scale=1.0, seed=seed[0]) if seed else ScenarioOptions()
+    r = run_push(direction, impulse, phase=phase, inward=inward, opts=opts)
     return args, r.survived, r.reason
-
-
-def _noisy_push(args):
-    direction, impulse, inward, seed = args
-    r = run_push(direction, impulse, phase=0.5, inward=inward, opts=ScenarioOptions(noise_scale=1.0, seed=seed))
-    return args, r.survived
 
 
 NOISY_PUSHES = [("left", 30.0, False), ("right", 30.0, False), ("forward", 20.0, False), ("left", 35.0, False),
@@ -90,10 +86,10 @@ def main(argv=None) -> int:
                 print(f"{tag:16s} largest survived impulse {best:.0f} Ns at mid single support "
                       f"(CP jump {best / (m * w):.3f} m); first failure at {J:.0f} Ns")
         elif a.what == "noise":
-            jobs = [(d, J, inward, s) for d, J, inward in NOISY_PUSHES for s in range(a.seeds)]
-            res = list(ex.map(_noisy_push, jobs))
+            jobs = [(d, J, 0.5, inward, s) for d, J, inward in NOISY_PUSHES for s in range(a.seeds)]
+            res = list(ex.map(_push, jobs))
             for d, J, inward in NOISY_PUSHES:
-                ok = sum(1 for r in res if r[0][:3] == (d, J, inward) and r[1])
+                ok = sum(1 for r in res if r[0][:4] == (d, J, 0.5, inward) and r[1])
                 tag = f"{d}{' inward' if inward else ''}"
                 print(f"{tag:15s} {J:.0f} Ns at mid single support, noise 1: survived {ok}/{a.seeds} noise seeds")
             print(f"survived {sum(1 for r in res if r[1])}/{len(res)} runs")

@@ -133,3 +133,19 @@ def test_inward_push_of_20_ns_survives_with_a_short_last_swing():
     # (adjust.min_remaining) - with 0.22 s this push fell
     r = run_push("right", 20.0, inward=True, opts=ScenarioOptions())
     assert r.extra["pushed"] and r.survived, r.reason
+
+
+def test_inward_push_of_20_ns_needs_the_lift_off_hold(tmp_path):
+    # pushed to the left while standing on the left foot: the catching step (the right
+    # foot may not cross) leaves the CP over the left foot, and the plan lifts that foot
+    # next; double support is held until the CP has come back towards the right foot
+    # (liftoff_hold_max). Without the hold this push falls.
+    r = run_push("left", 20.0, inward=True, opts=ScenarioOptions())
+    assert r.extra["pushed"] and r.survived, r.reason
+    from hil.config import config_path
+    src = open(config_path("controller.toml")).read()
+    assert "\nliftoff_hold_max = 0.6 " in src
+    cfg = tmp_path / "controller.toml"
+    cfg.write_text(src.replace("\nliftoff_hold_max = 0.6 ", "\nliftoff_hold_max = 0.0 "))
+    r0 = run_push("left", 20.0, inward=True, opts=ScenarioOptions(config=str(cfg)))
+    assert r0.extra["pushed"] and not r0.survived

@@ -26,8 +26,6 @@ LIMITS = {
     "landing_tilt": (0.0, 0.5),
     "landing_travel_m": (0.0, 1.0),
     "touchdown_blend_s": (0.0, 0.5),
-    "tilt_filter_s": (0.002, 1.0),
-    "tilt_ramp_s": (0.002, 0.5),
     "liftoff_hold_error": (0.0, 0.5),
     "liftoff_hold_max": (0.0, 2.0),
     "touchdown_blend_vz": (0.0, 2.0),

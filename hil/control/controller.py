@@ -22,7 +22,6 @@ from collections import deque
 import numpy as np
 
 from .com_input_model import ComInputModel
-from .body_tilt import BodyTiltFilter
 from .cps import CapturePointEndOfStepController
 from .cpt import CapturePointTracking
 from .estimator import Estimate, StateEstimator
@@ -118,8 +117,6 @@ class WalkingController:
         self._hold = 0.0
         self._td_blend = None
         self._fc_raw = [feet[0], feet[1]]
-        self._swing_comp = (0.0, 0.0, 0.0)
-        self.tilt = BodyTiltFilter(self.p.tilt_filter_s, self.dt)
         self._dz = 0.0
         self._fdc_leak = math.exp(-self.dt / self.p.fdc_time_constant)
         self.initialized = True
@@ -159,7 +156,6 @@ class WalkingController:
         t = s.t
         kin = self.kin.measure(s.q)
         est = self.estimator.update(s, kin, self._standing)
-        R_body = self.tilt.update(est.pelvis_rot, s.imu.gyro)
         if not all(math.isfinite(v) for v in est.cp + est.com):
             raise ControllerError("estimator produced a non-finite state")
         self._handle_intent(t, intent, est)
@@ -255,19 +251,8 @@ class WalkingController:
                                     late=self._late > 0.0)
             fc = [None, None]
             fc[sw], fc[st] = pos, est.feet[st]
-            if p.swing_tilt_compensation:
-                # faded in from lift-off (half-cosine over tilt_ramp_s): in double
-                # support the feet are where they stand, and the correction of a tilted
-                # body is centimetres - applied at once it would kick the lifting leg
-                c = self._swing_tilt_compensation(pos, R_body, est.feet[st])
-                tau = t - seg.t_start
-                g = 1.0 if tau >= p.tilt_ramp_s else 0.5 * (1.0 - math.cos(math.pi * tau / p.tilt_ramp_s))
-                self._swing_comp = (g * c[0], g * c[1], g * c[2])
-            else:
-                self._swing_comp = (0.0, 0.0, 0.0)
         else:
             fc = [est.feet[0], est.feet[1]]
-            self._swing_comp = (0.0, 0.0, 0.0)
         if self._td_blend is not None:
             fc = self._blend_touchdown(t, fc)
         self._fc_raw = fc
@@ -299,12 +284,7 @@ class WalkingController:
         h = 0.5 * self._dz
         self._feet_cmd[0] = np.array((fc[0][0], fc[0][1], fc[0][2] - h))
         self._feet_cmd[1] = np.array((fc[1][0], fc[1][1], fc[1][2] + h))
-        if in_ssp:
-            ik_feet = [self._feet_cmd[0], self._feet_cmd[1]]
-            ik_feet[seg.swing] = ik_feet[seg.swing] + np.asarray(self._swing_comp)
-            q_des = self.kin.ik(com_t, (ik_feet[0], ik_feet[1]))
-        else:
-            q_des = self.kin.ik(com_t, (self._feet_cmd[0], self._feet_cmd[1]))
+        q_des = self.kin.ik(com_t, (self._feet_cmd[0], self._feet_cmd[1]))
 
         # -- ZMP distributor (eq. 10-12) ---------------------------------------------------
         P3 = (czmp[0], czmp[1], z_sup)
@@ -507,34 +487,11 @@ class WalkingController:
         sw = seg.swing
         f = est.feet[sw]
         if self.p.touchdown_blend_s > 0.0:
-            # the blend starts from what the IK was given (the world command plus the
-            # swing tilt compensation), so neither jumps at touchdown
-            c, d = self._fc_raw[sw], self._swing_comp
-            self._td_blend = (sw, t, (c[0] + d[0] - f[0], c[1] + d[1] - f[1], c[2] + d[2] - f[2]))
+            c = self._fc_raw[sw]
+            self._td_blend = (sw, t, (c[0] - f[0], c[1] - f[1], c[2] - f[2]))
         plan.rebase_after_landing(k, f[:2])
         self.steps_completed += 1
         self.resync_cps(t, est)
-
-    def _swing_tilt_compensation(self, pos, R_imu, stance) -> tuple[float, float, float]:
-        """Offset of the swing foot's IK target that keeps it at `pos` in the world
-        while the body is tilted.
-
-        The IK places the feet relative to an upright pelvis; the joints hold that
-        shape except the stance ankle, which is torque-controlled. When the body tilts
-        about that ankle (a push rolls it several degrees) the swing foot turns with
-        it: 0.8 m below the hip, 3 degrees of roll move it about 4 cm sideways and
-        lower it, so it met the ground early and short of the retargeted landing point.
-        The body turning rigidly by R_t about the stance ankle a puts an IK target x_ik
-        at a + R_t (x_ik - a); target x_ik = a + R_t^T (x - a) instead, R_t the IMU tilt
-        (roll and pitch, yaw removed)."""
-        yaw = math.atan2(float(R_imu[1, 0]), float(R_imu[0, 0]))
-        cy, sy = math.cos(yaw), math.sin(yaw)
-        Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-        Rt = R_imu @ Rz.T
-        a = np.array((float(stance[0]), float(stance[1]), float(stance[2]) + self.p.ankle_height))
-        d = np.asarray(pos, dtype=float) - a
-        c = Rt.T @ d - d
-        return float(c[0]), float(c[1]), float(c[2])
 
     def _blend_touchdown(self, t: float, fc: list) -> list:
         """The landing foot's command joins its anchor (where it landed) smoothly.

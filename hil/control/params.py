@@ -45,11 +45,8 @@ class ControllerParams:
     support_height_omega: float = 12.0  # rad/s, COM height follows the support height (critically damped)
     cps_resync_error: float = 0.05      # m, CP error that re-seeds the CPS at support changes (0 = never)
     landing_travel_m: float = 0.05      # m, a contact this far from the landing target is not touchdown
-    swing_tilt_compensation: bool = False  # swing foot IK target corrected for the IMU's body tilt
-    tilt_filter_s: float = 0.05         # s, complementary filter time constant of that tilt (gyro + IMU)
     liftoff_hold_error: float = 0.05    # m, CP farther than its reference from the next stance foot: wait
     liftoff_hold_max: float = 0.0       # s per step (0 = never hold lift-off)
-    tilt_ramp_s: float = 0.1            # s, that correction fades in over this after lift-off
     touchdown_blend_s: float = 0.1      # s, the landing foot's command joins its anchor smoothly (0 = at once)
     touchdown_blend_vz: float = 0.15    # m/s, mean rate of the vertical part of that blend (0 = no limit)
     landing_tilt: float = 0.05          # rad, sole tilt beyond which its CoP is kept central

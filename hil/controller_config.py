@@ -25,6 +25,7 @@ LIMITS = {
     "fdc_gain": (0.0, 0.01),
     "landing_tilt": (0.0, 0.5),
     "landing_travel_m": (0.0, 1.0),
+    "landing_travel_load": (0.0, 1.0),
     "touchdown_blend_s": (0.0, 0.5),
     "liftoff_hold_error": (0.0, 0.5),
     "liftoff_hold_max": (0.0, 2.0),

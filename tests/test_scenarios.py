@@ -149,3 +149,12 @@ def test_inward_push_of_20_ns_needs_the_lift_off_hold(tmp_path):
     cfg.write_text(src.replace("\nliftoff_hold_max = 0.6 ", "\nliftoff_hold_max = 0.0 "))
     r0 = run_push("left", 20.0, inward=True, opts=ScenarioOptions(config=str(cfg)))
     assert r0.extra["pushed"] and not r0.survived
+
+
+def test_forward_push_of_35_ns_at_mid_single_support_survives():
+    # the second catching step meets the ground under the pitched body 27 cm short of
+    # its retargeted point and carries the full weight at once; it counted as
+    # "travelling" (contact far from the target), the command dragged on forward for
+    # 0.1 s and the robot was launched. A loaded foot lands (landing_travel_load).
+    r = run_push("forward", 35.0, opts=ScenarioOptions())
+    assert r.extra["pushed"] and r.survived, r.reason

@@ -176,8 +176,13 @@ class WalkingController:
                 sw = seg.swing
                 fc = self._feet_cmd[sw]
                 # a swing foot brushing the ground on its way to a far retargeted landing
-                # point has not landed (it is still travelling there)
-                travelling = math.hypot(seg.target[0] - fc[0], seg.target[1] - fc[1]) > p.landing_travel_m
+                # point has not landed (it is still travelling there) - unless it carries
+                # the body: a foot planted under the weight (a body pitched forward after
+                # a push meets the ground with it) cannot travel, and a command that went
+                # on towards the point dragged the leg and launched the robot
+                fz0, fz1 = max(0.0, est.fz[0]), max(0.0, est.fz[1])
+                light = est.fz[sw] < p.landing_travel_load * (fz0 + fz1)
+                travelling = light and math.hypot(seg.target[0] - fc[0], seg.target[1] - fc[1]) > p.landing_travel_m
                 # low: commanded *or* measured (a foot that meets the ground early - a block,
                 # a body pitched forward after a push - is loaded while its command is
                 # still centimetres up; waiting for the command to come down would keep

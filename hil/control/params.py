@@ -46,7 +46,7 @@ class ControllerParams:
     cps_resync_error: float = 0.05      # m, CP error that re-seeds the CPS at support changes (0 = never)
     landing_travel_m: float = 0.05      # m, a contact this far from the landing target is not touchdown
     landing_travel_load: float = 0.3    # ... if it carries less than this fraction of the normal force
-    liftoff_hold_error: float = 0.05    # m, CP farther than its reference from the next stance foot: wait
+    liftoff_hold_error: float = 0.03    # m, CP farther than its reference from the next stance foot: wait
     liftoff_hold_max: float = 0.0       # s per step (0 = never hold lift-off)
     touchdown_blend_s: float = 0.1      # s, the landing foot's command joins its anchor smoothly (0 = at once)
     touchdown_blend_vz: float = 0.15    # m/s, mean rate of the vertical part of that blend (0 = no limit)

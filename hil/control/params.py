@@ -47,7 +47,7 @@ class ControllerParams:
     landing_travel_m: float = 0.05      # m, a contact this far from the landing target is not touchdown
     landing_travel_load: float = 0.3    # ... if it carries less than this fraction of the normal force
     liftoff_hold_error: float = 0.03    # m, CP farther than its reference from the next stance foot: wait
-    liftoff_hold_max: float = 0.0       # s per step (0 = never hold lift-off)
+    liftoff_hold_max: float = 0.6       # s per step (0 = never hold lift-off)
     touchdown_blend_s: float = 0.1      # s, the landing foot's command joins its anchor smoothly (0 = at once)
     touchdown_blend_vz: float = 0.15    # m/s, mean rate of the vertical part of that blend (0 = no limit)
     landing_tilt: float = 0.05          # rad, sole tilt beyond which its CoP is kept central

@@ -155,6 +155,14 @@ def test_forward_push_of_35_ns_at_mid_single_support_survives():
     # the second catching step meets the ground under the pitched body 27 cm short of
     # its retargeted point and carries the full weight at once; it counted as
     # "travelling" (contact far from the target), the command dragged on forward for
-    # 0.1 s and the robot was launched. A loaded foot lands (landing_travel_load).
+    # 0.1 s and the robot was launched. A swing foot that the body stands on lands.
     r = run_push("forward", 35.0, opts=ScenarioOptions())
+    assert r.extra["pushed"] and r.survived, r.reason
+
+
+def test_late_lateral_push_survives_by_swinging_on_after_an_early_touch():
+    # 30 Ns at F = 0.75: the swing foot touches the ground beside the stance foot while
+    # its retargeted landing point is 27 cm further out; it lifts again and travels on
+    # (a sideways way: travelling). Taking that touch as the landing fell.
+    r = run_push("left", 30.0, phase=0.75, opts=ScenarioOptions())
     assert r.extra["pushed"] and r.survived, r.reason

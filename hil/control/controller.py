@@ -175,14 +175,18 @@ class WalkingController:
                 elapsed = t - seg.t_start
                 sw = seg.swing
                 fc = self._feet_cmd[sw]
-                # a swing foot brushing the ground on its way to a far retargeted landing
-                # point has not landed (it is still travelling there) - unless it carries
-                # the body: a foot planted under the weight (a body pitched forward after
-                # a push meets the ground with it) cannot travel, and a command that went
-                # on towards the point dragged the leg and launched the robot
+                # a swing foot meeting the ground on its way to a far retargeted landing
+                # point has not landed: it lifts again and travels on (a late lateral push:
+                # the foot touched down 27 cm short and the re-swing caught the push) -
+                # unless the body is on it: the stance foot has lost contact, or the foot
+                # carries `landing_travel_load` of the weight on a mostly sagittal way (a
+                # body pitched forward after a push falls onto it; a command that went on
+                # forward dragged the planted leg and launched the robot)
+                dx, dy = seg.target[0] - fc[0], seg.target[1] - fc[1]
                 fz0, fz1 = max(0.0, est.fz[0]), max(0.0, est.fz[1])
                 light = est.fz[sw] < p.landing_travel_load * (fz0 + fz1)
-                travelling = light and math.hypot(seg.target[0] - fc[0], seg.target[1] - fc[1]) > p.landing_travel_m
+                travelling = est.contact[seg.stance] and math.hypot(dx, dy) > p.landing_travel_m \
+                    and (light or abs(dy) > abs(dx))
                 # low: commanded *or* measured (a foot that meets the ground early - a block,
                 # a body pitched forward after a push - is loaded while its command is
                 # still centimetres up; waiting for the command to come down would keep

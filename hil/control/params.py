@@ -45,7 +45,7 @@ class ControllerParams:
     support_height_omega: float = 12.0  # rad/s, COM height follows the support height (critically damped)
     cps_resync_error: float = 0.05      # m, CP error that re-seeds the CPS at support changes (0 = never)
     landing_travel_m: float = 0.05      # m, a contact this far from the landing target is not touchdown
-    landing_travel_load: float = 0.3    # ... if it carries less than this fraction of the normal force
+    landing_travel_load: float = 0.3    # ... unless it carries this fraction of the normal force (sagittal)
     liftoff_hold_error: float = 0.03    # m, CP farther than its reference from the next stance foot: wait
     liftoff_hold_max: float = 0.6       # s per step (0 = never hold lift-off)
     touchdown_blend_s: float = 0.1      # s, the landing foot's command joins its anchor smoothly (0 = at once)

@@ -231,8 +231,7 @@ class WalkingController:
             feet_poly = [(est.feet[st][:2], round(_yaw(est.feet_rot[st]), 3))]
         else:
             support = SUPPORT_DOUBLE
-            feet_poly = [(est.feet[0][:2], round(_yaw(est.feet_rot[0]), 3)),
-                         (est.feet[1][:2], round(_yaw(est.feet_rot[1]), 3))]
+            feet_poly = _both_feet(est)
         poly = self._polygon(feet_poly)
         czmp, dP = poly.project(czmp_raw)
 
@@ -464,8 +463,7 @@ class WalkingController:
         excess = math.hypot(cp[0] - c[0], cp[1] - c[1]) - math.hypot(ref[0] - c[0], ref[1] - c[1])
         if excess <= p.liftoff_hold_error:
             return False
-        poly = self._polygon([(est.feet[0][:2], round(_yaw(est.feet_rot[0]), 3)),
-                              (est.feet[1][:2], round(_yaw(est.feet_rot[1]), 3))])
+        poly = self._polygon(_both_feet(est))
         _, dP = poly.project(cp)
         if dP[0] != 0.0 or dP[1] != 0.0:
             return False
@@ -583,6 +581,12 @@ class WalkingController:
 
 def _yaw(R) -> float:
     return math.atan2(R[1][0], R[0][0])
+
+
+def _both_feet(est: Estimate) -> list:
+    """The double-support polygon's feet: (sole centre xy, yaw rounded to mrad)."""
+    return [(est.feet[0][:2], round(_yaw(est.feet_rot[0]), 3)),
+            (est.feet[1][:2], round(_yaw(est.feet_rot[1]), 3))]
 
 
 def _tilt(R) -> tuple[float, float]:

@@ -142,6 +142,7 @@ def test_inward_push_of_20_ns_needs_the_lift_off_hold(tmp_path):
     # (liftoff_hold_max). Without the hold this push falls.
     r = run_push("left", 20.0, inward=True, opts=ScenarioOptions())
     assert r.extra["pushed"] and r.survived, r.reason
+    assert r.extra["max_delta_t_s"] > 0.1          # the hold is counted in the step's delta_t
     from hil.config import config_path
     src = open(config_path("controller.toml")).read()
     assert "\nliftoff_hold_max = 0.6 " in src

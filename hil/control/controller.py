@@ -204,7 +204,9 @@ class WalkingController:
                         plan.shift_time_from(k, self.dt)
                         plan.recompute()
             elif self._hold_liftoff(k, t, est):
+                # counted in the step's delta_t: telemetry, plot and JSON show the hold
                 plan.shift_time_from(k, self.dt)
+                seg.delta_t += self.dt
                 plan.recompute()
         elif self._step_base is not None:
             self._step_base = None

@@ -230,7 +230,7 @@ class WalkingController:
         if in_ssp:
             st = seg.stance
             support = SUPPORT_LEFT if st == LEFT else SUPPORT_RIGHT
-            feet_poly = [(est.feet[st][:2], round(_yaw(est.feet_rot[st]), 3))]
+            feet_poly = [_sole(est, st)]
         else:
             support = SUPPORT_DOUBLE
             feet_poly = _both_feet(est)
@@ -585,10 +585,14 @@ def _yaw(R) -> float:
     return math.atan2(R[1][0], R[0][0])
 
 
+def _sole(est: Estimate, f: int) -> tuple:
+    """A foot of the support polygon: (sole centre xy, yaw rounded to mrad)."""
+    return est.feet[f][:2], round(_yaw(est.feet_rot[f]), 3)
+
+
 def _both_feet(est: Estimate) -> list:
-    """The double-support polygon's feet: (sole centre xy, yaw rounded to mrad)."""
-    return [(est.feet[0][:2], round(_yaw(est.feet_rot[0]), 3)),
-            (est.feet[1][:2], round(_yaw(est.feet_rot[1]), 3))]
+    """The double-support polygon's feet."""
+    return [_sole(est, 0), _sole(est, 1)]
 
 
 def _tilt(R) -> tuple[float, float]:

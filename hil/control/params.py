@@ -51,7 +51,7 @@ class ControllerParams:
     touchdown_blend_s: float = 0.1      # s, the landing foot's command joins its anchor smoothly (0 = at once)
     touchdown_blend_vz: float = 0.15    # m/s, mean rate of the vertical part of that blend (0 = no limit)
     landing_tilt: float = 0.05          # rad, sole tilt beyond which its CoP is kept central
-    landing_cop_range: float = 0.02     # m
+    landing_cop_range: float = 0.035    # m (as config/controller.toml)
     use_step_time: bool = True
     use_step_position: bool = True
     gait: GaitParams = field(default_factory=GaitParams)

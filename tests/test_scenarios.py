@@ -81,8 +81,8 @@ def test_paper_lateral_push_survives_with_adjustors_and_falls_without():
 
 
 def test_terrain_with_low_blocks_survives_deterministically():
-    """Forward walking over seeded random blocks (5 mm: the height this controller
-    manages on every seed; 2 cm only on some seeds, see the closing note)."""
+    """Forward walking over seeded random blocks is deterministic (5-mm blocks: a
+    short run; the 2-cm experiment is the test below)."""
     a = run_terrain(0.005, 10, 0.15, opts=ScenarioOptions(seed=2))
     assert a.survived, a.reason
     assert a.extra["blocks"] > 0 and a.distance_m > 1.0
@@ -113,8 +113,12 @@ def test_forward_push_of_30_ns_at_mid_single_support_survives():
     assert r.extra["pushed"] and r.survived, r.reason
 
 
-def test_terrain_with_2_cm_blocks_survives_a_seed_that_used_to_fall():
-    r = run_terrain(0.02, 20, 0.15, opts=ScenarioOptions(seed=1))
+@pytest.mark.parametrize("seed", range(5))
+def test_the_papers_terrain_experiment_survives_on_five_seeds(seed):
+    """2-cm blocks, 20 steps of 0.15 m (section V, Fig. 9c) on the terrain bench's seeds
+    0-4. Over seeds 0-191 the bench measures 179/192 (see the closing note): a rate,
+    not every seed."""
+    r = run_terrain(0.02, 20, 0.15, opts=ScenarioOptions(seed=seed))
     assert r.survived, r.reason
     assert r.steps_completed >= 20 and r.extra["blocks"] > 0
 

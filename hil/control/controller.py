@@ -201,7 +201,10 @@ class WalkingController:
                         self._land(k, t, est)
                         in_ssp = False
                     else:
+                        # the step waits for its touchdown: counted in its delta_t like
+                        # the lift-off hold below (the adjustors are frozen by then)
                         plan.shift_time_from(k, self.dt)
+                        seg.delta_t += self.dt
                         plan.recompute()
             elif self._hold_liftoff(k, t, est):
                 # counted in the step's delta_t: telemetry, plot and JSON show the hold

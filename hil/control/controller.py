@@ -201,16 +201,9 @@ class WalkingController:
                         self._land(k, t, est)
                         in_ssp = False
                     else:
-                        # the step waits for its touchdown: counted in its delta_t like
-                        # the lift-off hold below (the adjustors are frozen by then)
-                        plan.shift_time_from(k, self.dt)
-                        seg.delta_t += self.dt
-                        plan.recompute()
+                        self._wait_one_tick(k)      # the step waits for its touchdown
             elif self._hold_liftoff(k, t, est):
-                # counted in the step's delta_t: telemetry, plot and JSON show the hold
-                plan.shift_time_from(k, self.dt)
-                seg.delta_t += self.dt
-                plan.recompute()
+                self._wait_one_tick(k)
         elif self._step_base is not None:
             self._step_base = None
         seg = plan.segments[k]
@@ -474,6 +467,14 @@ class WalkingController:
             return False
         self._hold += self.dt
         return True
+
+    def _wait_one_tick(self, k: int) -> None:
+        """Step k lasts one tick longer (a late touchdown, a lift-off hold), counted in its
+        delta_t so telemetry, plot and JSON show it (the adjustors are frozen by then, so
+        they never take it back)."""
+        self.plan.shift_time_from(k, self.dt)
+        self.plan.segments[k].delta_t += self.dt
+        self.plan.recompute()
 
     def _begin_step(self, k: int, t: float, est: Estimate) -> None:
         seg = self.plan.segments[k]

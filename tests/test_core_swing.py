@@ -96,3 +96,31 @@ def test_touchdown_command_joins_the_anchor_smoothly():
     v = np.abs(np.diff(p, axis=0)) / DT
     assert v[:, 2].max() <= math.pi / 2 * 0.15 * 1.01                    # half-cosine peak rate
     assert v[:, 1].max() <= math.pi / 2 * 0.04 / 0.1 * 1.01
+
+
+def test_a_far_retargeted_foot_is_over_its_landing_point_before_it_sets_down():
+    """A push retargets the landing 0.25 m away mid-swing: with `arrive_lead_s` the
+    horizontal motion ends that long before touchdown (the foot then only descends),
+    still without velocity jumps; near targets keep the nominal timing."""
+    lead = 0.05
+    sw = SwingTrajectory(H, landing_depth=0.01, arrive_lead_s=lead)
+    sw.start(0.0, (0.0, 0.1, 0.0), 0.6)
+    t, target, out = 0.0, (0.0, 0.1), []
+    for i in range(int(round(0.6 / DT))):
+        if t >= 0.3:
+            target = (0.0, 0.35)
+        moved = abs(target[1] - 0.1)
+        out.append(sw.update(t, target, 0.0, 0.6, DT, retargeted=moved))
+        t += DT
+    p = np.array(out)
+    i_arrive = int(round((0.6 - lead) / DT))
+    assert np.allclose(p[i_arrive:, :2], (0.0, 0.35), atol=1e-3)      # over the point ...
+    assert p[i_arrive, 2] > 0.0                                       # ... while still in the air
+    v = np.diff(p, axis=0) / DT
+    assert np.abs(np.diff(v, axis=0)).max() < 1.0
+    # a near target is not affected: it arrives at touchdown
+    sw2 = SwingTrajectory(H, landing_depth=0.01, arrive_lead_s=lead)
+    sw2.start(0.0, (0.0, 0.1, 0.0), 0.6)
+    q = _fly(sw2, 0.0, 0.6, (0.2, 0.1))
+    assert abs(q[i_arrive, 0] - 0.2) > 5e-4                          # quintic: 0.9 mm still to go
+    assert abs(q[-1, 0] - 0.2) < 1e-6

@@ -140,11 +140,12 @@ def test_inward_push_of_20_ns_survives_with_a_short_last_swing():
 
 
 def test_inward_push_of_20_ns_needs_the_lift_off_hold(tmp_path):
-    # pushed to the left while standing on the left foot: the catching step (the right
-    # foot may not cross) leaves the CP over the left foot, and the plan lifts that foot
-    # next; double support is held until the CP has come back towards the right foot
-    # (liftoff_hold_max). Without the hold this push falls.
-    r = run_push("left", 20.0, inward=True, opts=ScenarioOptions())
+    # pushed to the right while standing on the right foot: the catching step (the left
+    # foot may not cross) leaves the CP over the right foot, and the plan lifts that foot
+    # next; double support is held until the CP has come back towards the left foot
+    # (liftoff_hold_max). Without the hold this push falls. (The same push to the left
+    # has survived without the hold since the swing foot's roll lift.)
+    r = run_push("right", 20.0, inward=True, opts=ScenarioOptions())
     assert r.extra["pushed"] and r.survived, r.reason
     assert r.extra["max_delta_t_s"] > 0.1          # the hold is counted in the step's delta_t
     from hil.config import config_path
@@ -152,7 +153,7 @@ def test_inward_push_of_20_ns_needs_the_lift_off_hold(tmp_path):
     assert "\nliftoff_hold_max = 0.6 " in src
     cfg = tmp_path / "controller.toml"
     cfg.write_text(src.replace("\nliftoff_hold_max = 0.6 ", "\nliftoff_hold_max = 0.0 "))
-    r0 = run_push("left", 20.0, inward=True, opts=ScenarioOptions(config=str(cfg)))
+    r0 = run_push("right", 20.0, inward=True, opts=ScenarioOptions(config=str(cfg)))
     assert r0.extra["pushed"] and not r0.survived
 
 
@@ -171,3 +172,20 @@ def test_late_lateral_push_survives_by_swinging_on_after_an_early_touch():
     # (a sideways way: travelling). Taking that touch as the landing fell.
     r = run_push("left", 30.0, phase=0.75, opts=ScenarioOptions())
     assert r.extra["pushed"] and r.survived, r.reason
+
+
+def test_lateral_push_of_45_ns_at_mid_single_support_survives_and_needs_the_roll_lift(tmp_path):
+    # the target beyond the paper. The push rolls the body ~7 deg about the
+    # stance ankle; the swing leg turns with it and (without the swing foot's roll lift)
+    # meets the ground 9 cm short of its retargeted landing point, outside which the CP
+    # then runs away. The foot also arrives over the point before it sets down.
+    r = run_push("left", 45.0, opts=ScenarioOptions())
+    assert r.extra["pushed"] and r.survived, r.reason
+    assert r.extra["max_delta_xi_eos_m"][1] > 0.2            # caught by a wide step
+    from hil.config import config_path
+    src = open(config_path("controller.toml")).read()
+    assert "\nswing_roll_compensation = true " in src
+    cfg = tmp_path / "controller.toml"
+    cfg.write_text(src.replace("\nswing_roll_compensation = true ", "\nswing_roll_compensation = false "))
+    r0 = run_push("left", 45.0, opts=ScenarioOptions(config=str(cfg)))
+    assert r0.extra["pushed"] and not r0.survived

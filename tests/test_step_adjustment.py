@@ -104,3 +104,26 @@ def test_late_in_the_swing_the_step_is_lengthened_until_the_foot_can_reach():
                    (0.0, -0.1), True, swing_pos=(0.0, 0.1))
     assert lim.delta_t > free.delta_t
     assert lim.delta_t <= LIM.max_delay + 1e-12
+
+
+def test_the_minimum_remaining_time_never_moves_a_shortened_touchdown_later():
+    """A push shortens the step; re-solved every tick while the push's CP runs away, the
+    touchdown must stay where it was set (`min_remaining` counted from each tick anew
+    used to move it later by a tick every tick)."""
+    ad = adj()
+    dsp, t_end0, elapsed0 = 0.1, 0.6, 0.2          # unadjusted step end, time into the step
+    t_end = t_end0
+    ends = []
+    for i in range(60):
+        t = elapsed0 + i * 0.002
+        r = ad.solve((0.0, 0.15), (0.0, -0.03), (0.0, -0.2), (0.0, 0.065), t_end0 - t, dsp, t, (0.0, 0.1),
+                     (0.0, -0.1), True, dT_now=t_end - t)
+        t_end = t_end0 + r.delta_t
+        ends.append(t_end)
+    assert ends[0] < t_end0                         # shortened
+    assert max(ends) - min(ends) < 1e-9             # and kept
+    # without dT_now the old rule creeps (what the test guards against)
+    creep = [t_end0 + ad.solve((0.0, 0.15), (0.0, -0.03), (0.0, -0.2), (0.0, 0.065), t_end0 - t, dsp, t,
+                               (0.0, 0.1), (0.0, -0.1), True).delta_t
+             for t in (0.2, 0.22, 0.24)]
+    assert creep[2] > creep[0]

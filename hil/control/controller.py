@@ -8,7 +8,8 @@ Per tick:
   -> CPT cZMP (eq. 5) -> projection on the support polygon (dP_cZMP)
   -> ZMP controller (eq. 7) -> Cartesian COM input model (eq. 8, 9) -> IK
   -> ZMP distributor (eq. 10-12) -> ankle torques
-  -> step time / landing position adjustors (eq. 13-19) -> swing-foot retargeting.
+  -> step time / landing position adjustors (eq. 13-19) -> swing-foot retargeting
+     (its IK target raised by its drop when the body rolls: swing_roll.py).
 Touchdown comes from the F/T normal force (estimator contact with hysteresis), not the
 clock: an early touchdown ends the single support at once; a late one holds the step
 (the swing foot keeps reaching down) for at most `max_late_touchdown`.
@@ -31,6 +32,7 @@ from .lip import omega
 from .params import ControllerParams
 from .step_adjustment import StepAdjustor
 from .support_polygon import SupportPolygon
+from .swing_roll import RollFilter, pelvis_roll, swing_lift
 from .swing_trajectory import SwingTrajectory
 from .types import (ANKLE_INDEX, N_JOINTS, Gait, JointCommands, JointMode, JOINT_NAMES, OperatorIntent,
                     SensorData, Telemetry)
@@ -61,7 +63,7 @@ class WalkingController:
         self.cim = ComInputModel(params.com_k_per_m, params.com_c_per_m, self.dt)
         self.adjustor = StepAdjustor(self.w, params.adjust, params.use_step_time, params.use_step_position)
         self.swing = SwingTrajectory(params.swing_height, params.landing_depth, freeze_s=params.adjust.freeze_s,
-                                     lift_s=params.swing_lift_time)
+                                     lift_s=params.swing_lift_time, arrive_lead_s=params.swing_arrive_lead)
         self.n_delay = max(1, int(round(params.dT_cpt / self.dt)))
         self._telemetry = Telemetry()
         self._tm_args = None
@@ -117,6 +119,8 @@ class WalkingController:
         self._hold = 0.0
         self._td_blend = None
         self._fc_raw = [feet[0], feet[1]]
+        self.roll_filter = RollFilter(self.p.swing_roll_filter_s, self.dt)
+        self._swing_lift = 0.0
         self._dz = 0.0
         self._fdc_leak = math.exp(-self.dt / self.p.fdc_time_constant)
         self.initialized = True
@@ -156,6 +160,7 @@ class WalkingController:
         t = s.t
         kin = self.kin.measure(s.q)
         est = self.estimator.update(s, kin, self._standing)
+        roll = self.roll_filter.update(pelvis_roll(est.pelvis_rot), float(s.imu.gyro[0]))
         if not all(math.isfinite(v) for v in est.cp + est.com):
             raise ControllerError("estimator produced a non-finite state")
         self._handle_intent(t, intent, est)
@@ -257,8 +262,10 @@ class WalkingController:
                                     late=self._late > 0.0)
             fc = [None, None]
             fc[sw], fc[st] = pos, est.feet[st]
+            self._swing_lift = self._roll_lift(t - seg.t_start, roll, est, pos, st)
         else:
             fc = [est.feet[0], est.feet[1]]
+            self._swing_lift = 0.0
         if self._td_blend is not None:
             fc = self._blend_touchdown(t, fc)
         self._fc_raw = fc
@@ -290,7 +297,11 @@ class WalkingController:
         h = 0.5 * self._dz
         self._feet_cmd[0] = np.array((fc[0][0], fc[0][1], fc[0][2] - h))
         self._feet_cmd[1] = np.array((fc[1][0], fc[1][1], fc[1][2] + h))
-        q_des = self.kin.ik(com_t, (self._feet_cmd[0], self._feet_cmd[1]))
+        ik_feet = [self._feet_cmd[0], self._feet_cmd[1]]
+        if in_ssp and self._swing_lift > 0.0:
+            f = ik_feet[seg.swing]
+            ik_feet[seg.swing] = np.array((f[0], f[1], f[2] + self._swing_lift))
+        q_des = self.kin.ik(com_t, (ik_feet[0], ik_feet[1]))
 
         # -- ZMP distributor (eq. 10-12) ---------------------------------------------------
         P3 = (czmp[0], czmp[1], z_sup)
@@ -500,11 +511,28 @@ class WalkingController:
         sw = seg.swing
         f = est.feet[sw]
         if self.p.touchdown_blend_s > 0.0:
+            # from what the IK was given (the swing command and its roll lift): neither
+            # jumps at touchdown
             c = self._fc_raw[sw]
-            self._td_blend = (sw, t, (c[0] - f[0], c[1] - f[1], c[2] - f[2]))
+            self._td_blend = (sw, t, (c[0] - f[0], c[1] - f[1], c[2] + self._swing_lift - f[2]))
         plan.rebase_after_landing(k, f[:2])
         self.steps_completed += 1
         self.resync_cps(t, est)
+
+    def _roll_lift(self, tau: float, roll: float, est: Estimate, pos, stance: int) -> float:
+        """Height the swing foot's IK target is raised by for the body roll
+        (swing_roll.py), faded in with a half-cosine over `swing_roll_ramp_s` after
+        lift-off: in double support the feet stand where they are, and a body still
+        rolled from a push would otherwise jerk the lifting leg by centimetres."""
+        p = self.p
+        if not p.swing_roll_compensation:
+            return 0.0
+        R = est.feet_rot[stance]
+        lift = swing_lift(roll, _yaw(R), pos, est.feet[stance], p.swing_roll_deadband)
+        T = p.swing_roll_ramp_s
+        if tau < T:
+            lift *= 0.5 * (1.0 - math.cos(math.pi * tau / T))
+        return lift
 
     def _blend_touchdown(self, t: float, fc: list) -> list:
         """The landing foot's command joins its anchor (where it landed) smoothly.
@@ -547,7 +575,7 @@ class WalkingController:
         sw_pos = (float(self._feet_cmd[seg.swing][0]), float(self._feet_cmd[seg.swing][1]))
         adj = self.adjustor.solve(est.cp, czmp, dP, xi_eos0, t_end0 - t, p.gait.dsp_time,
                                   t - seg.t_start, target0, est.feet[seg.stance][:2], seg.swing == LEFT,
-                                  sw_pos if p.adjust.swing_speed > 0 else None)
+                                  sw_pos if p.adjust.swing_speed > 0 else None, dT_now=seg.t_end - t)
         if adj is None:
             return
         self.plan.adjust_step(k, adj.delta_xi, adj.delta_t)

@@ -36,6 +36,11 @@ class ControllerParams:
     polygon_margin: float = 0.01        # m
     swing_height: float = 0.05          # m
     swing_lift_time: float = 0.0        # s, vertical lift before the foot travels
+    swing_arrive_lead: float = 0.04     # s, a far-retargeted swing foot is over its landing point this early
+    swing_roll_compensation: bool = True  # swing foot IK target raised by its drop under body roll
+    swing_roll_deadband: float = 0.03   # rad, roll below which that never acts
+    swing_roll_filter_s: float = 0.05   # s, time constant of the roll's complementary filter
+    swing_roll_ramp_s: float = 0.1      # s, that lift fades in over this after lift-off
     landing_depth: float = 0.01         # m
     max_late_touchdown: float = 0.15    # s
     ankle_height: float = 0.08          # m, ankle axis above the sole surface

@@ -97,8 +97,10 @@ class StepAdjustor:
 
     def solve(self, xi: Point, P: Point, dP: Point, xi_eos_plan: Point, dT_plan: float,
               dsp_time: float, ssp_elapsed: float, landing_plan: Point, stance: Point,
-              swing_is_left: bool, swing_pos: Point | None = None) -> Adjustment | None:
+              swing_is_left: bool, swing_pos: Point | None = None, dT_now: float | None = None) -> Adjustment | None:
         """`dT_plan`: remaining time to the (unadjusted) end of the step, DSP included.
+        `dT_now`: remaining time to the step's end as adjusted so far (None: unadjusted);
+        the minimum remaining time never moves that end later (see below).
         `swing_pos`: where the swing foot is now; with it the step time is also chosen so
         that the swing foot can still reach the landing point (see `_reachable_time`).
         Returns None when nothing is to change (dP inside the deadband)."""
@@ -118,6 +120,14 @@ class StepAdjustor:
             r_plan = dT_plan - dsp_time                    # remaining single support
             r_lo = max(lim.min_step_time - dsp_time - ssp_elapsed, lim.min_remaining)
             r_lo = min(r_lo, r_plan)                        # a short remainder is never shortened
+            if dT_now is not None:
+                # ... nor is one the adjustor already shortened lengthened by the minimum:
+                # `min_remaining` counted from every tick anew moved the touchdown of a
+                # shortened step later by a tick every tick while an outward push's CP ran
+                # away: a swing foot held clear of the ground (swing_roll.py) landed 0.12 s
+                # after it was over its landing point, and 30 Ns at the start of single
+                # support fell
+                r_lo = min(r_lo, dT_now - dsp_time)
             r_hi = r_plan + lim.max_delay
             n2 = a[0] * a[0] + a[1] * a[1]
             ab = a[0] * b[0] + a[1] * b[1]

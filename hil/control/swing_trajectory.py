@@ -8,6 +8,10 @@ jumps the velocity. The vertical motion rises to the clearance height and, in th
 (so a late touchdown keeps reaching down) — unless the landing point was retargeted by more
 than `far_m` (`retargeted`, m) and the foot is still more than `far_m` away, when it stays up until `min_descent_s` before
 touchdown; after the planned touchdown time it keeps descending slowly until contact. Within `freeze_s` of touchdown the plan is not changed.
+A foot retargeted that far also ends its horizontal motion `arrive_lead_s` before touchdown
+and sets down over the landing point: sweeping into it at touchdown, any early contact (a
+body rolled by the push lowers the foot) landed it short, and after a 45 Ns lateral push
+the catching step then fell.
 """
 from __future__ import annotations
 
@@ -32,8 +36,9 @@ def _eval(c: tuple[float, ...], t: float) -> tuple[float, float, float]:
 class SwingTrajectory:
     def __init__(self, height: float, landing_depth: float = 0.01, descent_fraction: float = 0.45,
                  freeze_s: float = 0.02, late_descent_speed: float = 0.1, min_plan_time: float = 0.03,
-                 far_m: float = 0.06, min_descent_s: float = 0.15, lift_s: float = 0.0):
+                 far_m: float = 0.06, min_descent_s: float = 0.15, lift_s: float = 0.0, arrive_lead_s: float = 0.0):
         self.height, self.depth, self.frac = height, landing_depth, descent_fraction
+        self.lead = arrive_lead_s
         self.far, self.min_descent = far_m, min_descent_s
         self.min_up = 0.08      # s, shortest horizon of the rise to the clearance height
         self.lift = lift_s
@@ -76,8 +81,10 @@ class SwingTrajectory:
                 coef = [(st[0][0], 0.0, 0.0, 0.0, 0.0, 0.0), (st[1][0], 0.0, 0.0, 0.0, 0.0, 0.0)]
                 T_xy = self.min_T
             else:
-                coef = [_quintic(st[0][0], st[0][1], st[0][2], target[0], T),
-                        _quintic(st[1][0], st[1][1], st[1][2], target[1], T)]
+                if retargeted > self.far and rem > self.freeze + self.lead:
+                    T_xy = max(T - self.lead, self.min_T)
+                coef = [_quintic(st[0][0], st[0][1], st[0][2], target[0], T_xy),
+                        _quintic(st[1][0], st[1][1], st[1][2], target[1], T_xy)]
             descent = self.frac * self.duration
             z_top = max(self.lift_z, ground_z) + self.height
             far = retargeted > self.far and abs(target[0] - st[0][0]) + abs(target[1] - st[1][0]) > self.far

@@ -529,6 +529,7 @@ def analyse_log(path: Path) -> dict:
     max_dxi = [0.0, 0.0]
     max_cp_err = 0.0
     truth_t = 0.0
+    com_x0 = com_x = None        # true COM x at the first and last ground truth: distance walked
     pushes = 0
     # push-recovery figures as direct mode gives them (hil.scenarios.run_push), from the
     # telemetry after the first simulation command: the time the cZMP was projected and
@@ -549,6 +550,9 @@ def analyse_log(path: Path) -> dict:
             if kind == "truth":
                 g = sim_ground_truth_t.decode(ev.data)
                 truth_t = max(truth_t, g.sim_time)
+                if com_x0 is None:
+                    com_x0 = g.com[0]
+                com_x = g.com[0]
                 if g.fallen and fallen_t is None:
                     fallen_t = g.sim_time
             elif kind == "tel":
@@ -573,6 +577,7 @@ def analyse_log(path: Path) -> dict:
         raise RunError(f"{path}: no ground truth from the simulator in the log")
     return {"messages": n, "sim_commands": pushes, "survived_truth": fallen_t is None,
             "fallen_at_s": fallen_t, "sim_time_s": round(truth_t, 3),
+            "distance_m": round(com_x - com_x0, 4),
             "max_delta_xi_eos_m": [round(v, 4) for v in max_dxi],
             "max_delta_t_s": round(max_dt, 4), "czmp_saturated_s": round(sat_s, 3) if pushes else 0.0,
             "steps_to_recover": recovery.steps_to_recover if pushes else None,

@@ -17,9 +17,10 @@ def _tel(t: float, steps: int, cp_err: float, dp: float, dt: float) -> bytes:
     return m.encode()
 
 
-def _truth(t: float) -> bytes:
+def _truth(t: float, com_x: float = 0.0) -> bytes:
     g = sim_ground_truth_t()
     g.sim_time = t
+    g.com = [com_x, 0.0, 0.9]
     return g.encode()
 
 
@@ -31,7 +32,7 @@ def test_recovery_figures_come_from_the_telemetry_after_the_push(tmp_path):
         nonlocal us
         us += 10_000
         log.write_event(us, ch, data)
-    put(channels.GROUND_TRUTH, _truth(0.0))
+    put(channels.GROUND_TRUTH, _truth(0.0, com_x=0.02))
     put(channels.TELEMETRY, _tel(1.00, 4, 0.01, 0.0, 0.0))
     put(channels.TELEMETRY, _tel(1.01, 4, 0.01, 0.2, 0.05))   # before the push: not counted as saturation
     put(channels.SIM_COMMAND, sim_command_t().encode())
@@ -40,10 +41,11 @@ def test_recovery_figures_come_from_the_telemetry_after_the_push(tmp_path):
     put(channels.TELEMETRY, _tel(1.04, 6, 0.05, 0.0, 0.0))    # above again: recovery restarts
     put(channels.TELEMETRY, _tel(1.05, 7, 0.01, 0.0, 0.0))    # below to the end from step 7
     put(channels.TELEMETRY, _tel(1.06, 8, 0.00, 0.0, 0.0))
-    put(channels.GROUND_TRUTH, _truth(1.06))
+    put(channels.GROUND_TRUTH, _truth(1.06, com_x=0.47))
     log.close()
     r = analyse_log(path)
     assert r["sim_commands"] == 1
+    assert r["distance_m"] == 0.45          # true COM travel, as direct mode reports it
     assert r["max_delta_t_s"] == -0.12
     assert abs(r["czmp_saturated_s"] - 0.02) < 1e-9
     assert r["steps_to_recover"] == 7 - 4

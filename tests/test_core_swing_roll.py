@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from hil.control.swing_roll import RollFilter, pelvis_roll, swing_lift
+from hil.control.swing_roll import RollFilter, swing_lift
 
 DT = 0.002
 
@@ -23,12 +23,6 @@ def test_no_lift_for_a_roll_away_from_the_swing_foot_or_inside_the_deadband():
     assert swing_lift(0.1, 0.0, (0.0, 0.2), (0.0, -0.1), 0.03) == 0.0       # raises it anyway
     assert swing_lift(-0.029, 0.0, (0.0, 0.2), (0.0, -0.1), 0.03) == 0.0    # walking roll
     assert swing_lift(-0.1, 0.0, (0.0, -0.1), (0.0, -0.1), 0.03) == 0.0     # no lever
-
-
-def test_pelvis_roll_of_a_rotation_about_the_forward_axis():
-    a = 0.07
-    R = np.array([[1.0, 0.0, 0.0], [0.0, math.cos(a), -math.sin(a)], [0.0, math.sin(a), math.cos(a)]])
-    assert pelvis_roll(R) == pytest.approx(a)
 
 
 def test_roll_filter_follows_a_rolling_body_without_lag():

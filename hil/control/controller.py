@@ -32,7 +32,7 @@ from .lip import omega
 from .params import ControllerParams
 from .step_adjustment import StepAdjustor
 from .support_polygon import SupportPolygon
-from .swing_roll import RollFilter, pelvis_roll, swing_lift
+from .swing_roll import RollFilter, swing_lift
 from .swing_trajectory import SwingTrajectory
 from .types import (ANKLE_INDEX, N_JOINTS, Gait, JointCommands, JointMode, JOINT_NAMES, OperatorIntent,
                     SensorData, Telemetry)
@@ -160,7 +160,7 @@ class WalkingController:
         t = s.t
         kin = self.kin.measure(s.q)
         est = self.estimator.update(s, kin, self._standing)
-        roll = self.roll_filter.update(pelvis_roll(est.pelvis_rot), float(s.imu.gyro[0]))
+        roll = self.roll_filter.update(_tilt(est.pelvis_rot)[0], float(s.imu.gyro[0]))
         if not all(math.isfinite(v) for v in est.cp + est.com):
             raise ControllerError("estimator produced a non-finite state")
         self._handle_intent(t, intent, est)
@@ -628,5 +628,5 @@ def _both_feet(est: Estimate) -> list:
 
 
 def _tilt(R) -> tuple[float, float]:
-    """(roll, pitch) of a sole rotation (x-y-z fixed-axis angles)."""
+    """(roll, pitch) of a sole or pelvis rotation (x-y-z fixed-axis angles)."""
     return math.atan2(R[2][1], R[2][2]), -math.asin(max(-1.0, min(1.0, R[2][0])))

@@ -50,11 +50,6 @@ class RollFilter:
         return self.roll
 
 
-def pelvis_roll(R) -> float:
-    """Roll of a pelvis rotation (z-y-x Euler angles: about the heading's forward axis)."""
-    return math.atan2(float(R[2][1]), float(R[2][2]))
-
-
 def swing_lift(roll: float, yaw: float, swing_xy, stance_xy, deadband: float) -> float:
     """Height (m, >= 0) that cancels the swing foot's drop for a body `roll` (rad,
     positive = the right side down) about the stance foot: the part of the roll beyond

@@ -9,11 +9,13 @@ mid single support the foot met the ground 9 cm short of its retargeted landing 
 (eq. 13-15) and the robot fell sideways.
 
 `swing_lift` is the height the swing foot's IK target is raised by to cancel that drop.
-It is restricted in three ways, each of them measured:
+It is restricted in three ways:
   - roll only: a version that corrected the full tilt (pitch too) made forward pushes
-    fall once there was sensor noise;
-  - upwards only (clearance): a roll away from the swing foot raises it anyway, and
-    lowering the target then made inward pushes fall;
+    fall once there was sensor noise (measured);
+  - upwards only (clearance): a roll away from the swing foot raises it anyway; the
+    target is never put lower than the trajectory plans, so a correction can never
+    drive the foot into the ground early (a choice: lowering it as well measured the
+    same on 30 inward pushes, 30/30);
   - only the roll beyond `deadband`: walking in place rolls the body by 0.017 rad at
     most (with sensor noise), so there the correction never acts; on 2-cm blocks
     (rolls up to ~0.04 rad) it acts by millimetres.

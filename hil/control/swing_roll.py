@@ -10,8 +10,8 @@ mid single support the foot met the ground 9 cm short of its retargeted landing 
 
 `swing_lift` is the height the swing foot's IK target is raised by to cancel that drop.
 It is restricted in three ways:
-  - roll only: a version that corrected the full tilt (pitch too) made forward pushes
-    fall once there was sensor noise (measured);
+  - roll only: an earlier version that corrected the full tilt (pitch too, in x, y and
+    z, without a deadband) made 30 Ns forward pushes fall with sensor noise (0/10);
   - upwards only (clearance): a roll away from the swing foot raises it anyway; the
     target is never put lower than the trajectory plans, so a correction can never
     drive the foot into the ground early (a choice: lowering it as well measured the

@@ -298,7 +298,7 @@ class WalkingController:
         self._feet_cmd[0] = np.array((fc[0][0], fc[0][1], fc[0][2] - h))
         self._feet_cmd[1] = np.array((fc[1][0], fc[1][1], fc[1][2] + h))
         ik_feet = [self._feet_cmd[0], self._feet_cmd[1]]
-        if in_ssp and self._swing_lift > 0.0:
+        if self._swing_lift > 0.0:          # only ever set in single support
             f = ik_feet[seg.swing]
             ik_feet[seg.swing] = np.array((f[0], f[1], f[2] + self._swing_lift))
         q_des = self.kin.ik(com_t, (ik_feet[0], ik_feet[1]))

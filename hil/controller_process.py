@@ -76,154 +76,30 @@ import sys  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
 import traceback  # noqa: E402
-from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
-from typing import Any, Callable, Sequence  # noqa: E402
+from typing import Callable, Sequence  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from hil.config import ConfigError, build, read_toml  # noqa: E402
+from hil.config import ConfigError  # noqa: E402
 from hil.control.controller import ControllerError, WalkingController  # noqa: E402
 from hil.control.params import ControllerParams  # noqa: E402
 from hil.control.types import JointCommands, SensorData  # noqa: E402
+from hil.process_config import (CLOCKS, LIMITS, LcmSpec, LoadedConfig, LoopSpec,  # noqa: E402,F401
+                                ProcessConfig, RealtimeSpec, effective_rx_deadline_ms,
+                                load_process_config)
 from hil.operator import Observation, Script, ScriptEntry, ScriptError, load_script  # noqa: E402
-from hil.safety import SafetyMonitor, SafetySpec  # noqa: E402
+from hil.safety import SafetyMonitor  # noqa: E402
 from hil.state_machine import (Decision, Output, State, StateMachine,  # noqa: E402
-                               StateMachineSpec, Transition)
+                               Transition)
 from lcmtypes import channels, codec  # noqa: E402
 from lcmtypes.hubo_lcm import command_ack_t  # noqa: E402
 from lcmtypes.messages import (ControllerStatus, LoopStats, LoopTiming,  # noqa: E402
                                OperatorCommand, OperatorCommandKind, SimCommand,
                                SimCommandKind)
 
-CLOCKS = ("realtime", "lockstep")
 
 
-
-
-# =====================================================================  config
-@dataclass(frozen=True)
-class LoopSpec:
-    rate_hz: float = 500.0          # must equal the core's rate_hz (controller.toml)
-    clock: str = "lockstep"         # realtime (absolute deadlines) | lockstep (no sleep)
-    rx_deadline_ms: float = 0.0     # lock-step feedback drain deadline (0 = bus config's)
-    realtime_rx_deadline_ms: float = 1.0  # real time: the drain's share of the period
-    #                                       (0 = bus config's; capped at 90 % of the period)
-    duration_s: float = 0.0         # shut down after this controller time (0 = never)
-
-
-@dataclass(frozen=True)
-class RealtimeSpec:
-    enabled: bool = True            # apply the settings below in real-time mode
-    fifo_priority: int = 80         # SCHED_FIFO priority of the loop thread (0 = keep)
-    cpu: int = -1                   # pin the loop thread to this CPU (-1 = no pinning)
-    helper_cpu: int = -1            # pin the process's other threads here (-1 = leave them)
-    mlockall: bool = True
-    timerslack_ns: int = 1          # prctl(PR_SET_TIMERSLACK)
-    switch_interval_us: float = 200.0   # sys.setswitchinterval
-    gc_freeze: bool = True          # gc.freeze() + gc.disable() after start-up
-    gc_slack_us: float = 800.0      # gen-0 collection only with this much slack left
-    gc_every_ticks: int = 500
-    spin_us: float = 0.0            # busy-wait the last part of the sleep (0 = none)
-    rx_spin_us: float = 0.0         # busy-poll the feedback drain this long (0 = select)
-    cpu_latency_us: int = 0         # PM QoS CPU wake-up latency request held while the
-    #                                 process runs (/dev/cpu_dma_latency; 0 = idle CPUs
-    #                                 poll instead of halting; -1 = no request)
-
-
-@dataclass(frozen=True)
-class LcmSpec:
-    url: str = ""                   # "" = $LCM_DEFAULT_URL or the project default
-    telemetry_rate_hz: float = 100.0
-    status_rate_hz: float = 10.0
-    queue_size: int = 512           # publisher queue (full => sample dropped, counted)
-    max_commands_per_tick: int = 16
-    sim_commands: bool = True       # forward push to the fake robot (false on the robot)
-    sim_ack_timeout_s: float = 1.0
-
-
-@dataclass(frozen=True)
-class ProcessConfig:
-    controller: str                 # control core parameters (path, relative to this file)
-    buses: str                      # CAN bus configuration (path, relative to this file)
-    loop: LoopSpec = field(default_factory=LoopSpec)
-    realtime: RealtimeSpec = field(default_factory=RealtimeSpec)
-    state_machine: StateMachineSpec = field(default_factory=StateMachineSpec)
-    safety: SafetySpec = field(default_factory=SafetySpec)
-    lcm: LcmSpec = field(default_factory=LcmSpec)
-
-
-LIMITS = {
-    "loop.rate_hz": (50.0, 2000.0), "loop.rx_deadline_ms": (0.0, 1000.0),
-    "loop.realtime_rx_deadline_ms": (0.0, 1000.0),
-    "loop.duration_s": (0.0, 1e7),
-    "realtime.fifo_priority": (0, 99), "realtime.cpu": (-1, 4095),
-    "realtime.helper_cpu": (-1, 4095),
-    "realtime.timerslack_ns": (1, 10_000_000), "realtime.switch_interval_us": (10.0, 100_000.0),
-    "realtime.gc_slack_us": (0.0, 100_000.0), "realtime.gc_every_ticks": (1, 10_000_000),
-    "realtime.spin_us": (0.0, 5000.0), "realtime.rx_spin_us": (0.0, 100_000.0),
-    "realtime.cpu_latency_us": (-1, 100_000),
-    "state_machine.stop_cycles": (1, 10000), "state_machine.init_timeout_s": (0.01, 600.0),
-    "state_machine.init_fresh_ticks": (1, 10000), "state_machine.clear_grace_ticks": (0, 10000),
-    "state_machine.shutdown_timeout_s": (0.0, 60.0),
-    "safety.stale_ticks": (1, 10000), "safety.joint_margin_rad": (0.0, 1.0),
-    "safety.torque_limit_nm": (0.1, 10000.0), "safety.torque_saturation_ticks": (1, 10_000_000),
-    "safety.max_tilt_rad": (0.05, 3.1416), "safety.cp_fall_factor": (1.0, 20.0),
-    "lcm.telemetry_rate_hz": (0.1, 2000.0), "lcm.status_rate_hz": (0.1, 100.0),
-    "lcm.queue_size": (1, 1_000_000), "lcm.max_commands_per_tick": (1, 10000),
-    "lcm.sim_ack_timeout_s": (0.01, 60.0),
-}
-
-
-@dataclass(frozen=True)
-class LoadedConfig:
-    process: ProcessConfig
-    params: ControllerParams
-    buses: Any                      # drivers.bus_config.BusConfig
-    source: str
-
-
-def load_process_config(path: str | Path, *, clock: str | None = None,
-                        buses: str | None = None) -> LoadedConfig:
-    """Load and validate the process config, the core's parameters and the bus
-    config it names. ``ConfigError`` names the file, the field and its limit."""
-    from drivers.bus_config import ConfigError as BusConfigError
-    from drivers.bus_config import load_bus_config
-    from hil.controller_config import load_controller_params
-    path = Path(path)
-    src = str(path)
-    data = read_toml(path)
-    cfg: ProcessConfig = build(ProcessConfig, data, LIMITS, src)
-    if clock is not None:
-        cfg = dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, clock=clock))
-    if cfg.loop.clock not in CLOCKS:
-        raise ConfigError(f"{src}: loop.clock = {cfg.loop.clock!r} must be one of "
-                          f"{' | '.join(CLOCKS)}")
-    if len(cfg.safety.torque_limit_nm) != 12:
-        raise ConfigError(f"{src}: safety.torque_limit_nm must have 12 values (JOINT_NAMES "
-                          f"order), got {len(cfg.safety.torque_limit_nm)}")
-    base = path.parent
-    params = load_controller_params(str(_rel(base, cfg.controller)))
-    if abs(params.rate_hz - cfg.loop.rate_hz) > 1e-9:
-        raise ConfigError(f"{src}: loop.rate_hz = {cfg.loop.rate_hz:g} differs from rate_hz = "
-                          f"{params.rate_hz:g} of {cfg.controller} (the core's dt)")
-    try:
-        bus_cfg = load_bus_config(buses if buses is not None else _rel(base, cfg.buses))
-    except BusConfigError as e:
-        raise ConfigError(str(e)) from None
-    return LoadedConfig(cfg, params, bus_cfg, src)
-
-
-def _rel(base: Path, p: str) -> Path:
-    q = Path(p)
-    return q if q.is_absolute() else base / q
-
-
-def effective_rx_deadline_ms(cfg: ProcessConfig, bus_deadline_ms: float) -> float:
-    if cfg.loop.clock == "realtime":
-        d = cfg.loop.realtime_rx_deadline_ms or bus_deadline_ms
-        return min(d, 0.9e3 / cfg.loop.rate_hz)
-    return cfg.loop.rx_deadline_ms or bus_deadline_ms
 
 
 # =====================================================================  timing

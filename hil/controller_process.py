@@ -53,9 +53,20 @@ Pushes are forwarded to the fake robot as ``sim_command_t`` (published from the 
 thread, so in lock-step they precede the next SYNC); the operator's push is acked
 when the simulator acks (or refused after ``lcm.sim_ack_timeout_s``).
 
+Operator commands pass the lease first (``hil.operator_lease``): anyone may e-stop;
+stand, walk, stop, clear and push only from the operator holding the lease, which
+its heartbeats keep alive. When it expires while the robot walks, the robot stops
+and stands (``operator.on_lease_loss = "stop"``) or goes to FAULT ("damping"); the
+transition's reason says so. With ``lcm.hmac_key_file`` every command but an e-stop
+must carry the key's HMAC tag. The LCM URL's ttl may not exceed ``lcm.max_ttl``.
+Commands of the ``--script`` (a file on this machine) bypass the lease.
+
 SIGINT / SIGTERM => SHUTDOWN: ``stop_cycles`` safe ticks, then DAMPING until every
-driver reports it (bounded), then exit 0. Any exception in the loop => safe
-commands (best effort) and exit 1. The last stdout line is a JSON summary.
+driver reports it (bounded), then exit. Exit codes: 0 clean stop, 1 error (start-up
+or an exception in the loop: safe commands first, best effort), 2 bad arguments or
+configuration, 3 the process ended in FAULT (the state when the shutdown began),
+130 interrupted (a KeyboardInterrupt that got past the handler). The last stdout
+line is a JSON summary (with per-device health).
 """
 from __future__ import annotations
 
@@ -86,16 +97,17 @@ from hil.control.controller import ControllerError, WalkingController  # noqa: E
 from hil.control.params import ControllerParams  # noqa: E402
 from hil.control.types import JointCommands, SensorData  # noqa: E402
 from hil.process_config import (CLOCKS, LIMITS, LcmSpec, LoadedConfig, LoopSpec,  # noqa: E402,F401
-                                ProcessConfig, RealtimeSpec, effective_rx_deadline_ms,
-                                load_process_config)
+                                ProcessConfig, RealtimeSpec, check_lcm_url,
+                                effective_rx_deadline_ms, load_process_config, read_hmac_key)
+from hil.operator_lease import LeaseGate  # noqa: E402
 from hil.operator import Observation, Script, ScriptEntry, ScriptError, load_script  # noqa: E402
 from hil.safety import SafetyMonitor  # noqa: E402
 from hil.state_machine import (Decision, Output, State, StateMachine,  # noqa: E402
                                Transition)
 from lcmtypes import channels, codec  # noqa: E402
 from lcmtypes.hubo_lcm import command_ack_t  # noqa: E402
-from lcmtypes.messages import (ControllerStatus, LoopStats, LoopTiming,  # noqa: E402
-                               OperatorCommand, OperatorCommandKind, SimCommand,
+from lcmtypes.messages import (LEASE_COMMANDS, ControllerStatus, LoopStats,  # noqa: E402
+                               LoopTiming, OperatorCommand, OperatorCommandKind, SimCommand,
                                SimCommandKind)
 
 
@@ -391,7 +403,9 @@ class ControllerProcess:
     def __init__(self, cfg: ProcessConfig, params: ControllerParams, robot, lc, *,
                  script: Sequence[ScriptEntry] | None = None, clock: str | None = None,
                  controller: WalkingController | None = None,
-                 out: Callable[[str], None] | None = None):
+                 out: Callable[[str], None] | None = None,
+                 lease_clock: Callable[[], float] = time.monotonic,
+                 hmac_key: bytes | None = None):
         from hil.lcm_bridge import CommandReceiver, TelemetryPublisher
         self.cfg = cfg
         self.clock = clock or cfg.loop.clock
@@ -413,7 +427,11 @@ class ControllerProcess:
                                                              cfg.lcm.telemetry_rate_hz),
             queue_size=cfg.lcm.queue_size)
         self.receiver = CommandReceiver(lc, auto_ack=False,
-                                        max_per_poll=cfg.lcm.max_commands_per_tick)
+                                        max_per_poll=cfg.lcm.max_commands_per_tick,
+                                        hmac_key=hmac_key)
+        self.lease = LeaseGate(cfg.operator.lease_timeout_s, lease_clock)
+        self.lease_events: list[str] = []
+        self.commands_refused = 0
         self._sim_ack_sub = lc.subscribe(channels.SIM_ACK, self._on_sim_ack)
         self.script = Script(script) if script else None
         self._safe = JointCommands.safe()
@@ -439,6 +457,7 @@ class ControllerProcess:
         self._untimed = False
         self.exit_code = 0
         self.fault_count = 0
+        self.state_at_shutdown: State | None = None
 
     # ----------------------------------------------------------- logging
     def _on_transition(self, tr: Transition) -> None:
@@ -460,6 +479,8 @@ class ControllerProcess:
         s = robot.read(t)                                          # 1-3
         self.last_sensors = s
         if self._shutdown_reason is not None:
+            if self.state_at_shutdown is None:
+                self.state_at_shutdown = sm.state
             sm.shutdown(self._shutdown_reason)
         # 6a: state bookkeeping and input checks
         state = sm.state
@@ -523,6 +544,11 @@ class ControllerProcess:
                 self._support, self._support_since = tel.support, t
         if self.tick_index % self._status_every == 0:
             self.publish_status()
+        lost = self.lease.expire()
+        if lost is not None:
+            self._on_lease_lost(f"operator lease lost: no heartbeat from "
+                                f"{lost.operator or 'the operator'} (lease {lost.lease_id}) for "
+                                f"{self.lease.timeout_s:g} s")
         for oc in self.receiver.poll():
             self.handle_command(oc, source="lcm")
         if self._pending_push:
@@ -549,7 +575,46 @@ class ControllerProcess:
         self._untimed = True       # this INIT tick is not part of the loop statistics
 
     # ----------------------------------------------------------- commands
+    def _on_lease_lost(self, why: str) -> None:
+        action = self.cfg.operator.on_lease_loss
+        changed = self.sm.lease_lost(why, action)
+        what = ("stopping" if action == "stop" else "FAULT") if changed else \
+            f"no change ({self.sm.state.value})"
+        msg = f"[tick {self.tick_index} t={self.t:.3f}] {why}: {what}"
+        if len(self.lease_events) < 64:
+            self.lease_events.append(msg)
+        self._print(f"hil controller: {msg}")
+
+    def _lease_command(self, oc: OperatorCommand, source: str) -> Decision | None:
+        """The lease's verdict on an LCM command: a refusal (acked here), the answer
+        to take / release / heartbeat, or None to go on to the state machine."""
+        v = self.lease.admit(oc)
+        k = oc.command
+        if not v.ok:
+            self.commands_refused += 1
+            if k is not OperatorCommandKind.HEARTBEAT or self.lease.refused % 50 == 1:
+                self._print(f"hil controller: [tick {self.tick_index} t={self.t:.3f}] {source} "
+                            f"{k.value} from {oc.operator or '?'}: REFUSED ({v.reason})")
+            self.receiver.ack(oc, False, v.reason)
+            return Decision(False, v.reason)
+        if k in LEASE_COMMANDS:
+            if k is OperatorCommandKind.TAKE and v.reason.endswith("taken"):
+                self._print(f"hil controller: [tick {self.tick_index} t={self.t:.3f}] operator "
+                            f"{oc.operator or '?'} took the lease ({oc.lease_id})")
+            if k is OperatorCommandKind.RELEASE:
+                self._print(f"hil controller: [tick {self.tick_index} t={self.t:.3f}] operator "
+                            f"{oc.operator or '?'} released the lease")
+                self._on_lease_lost(f"operator lease released by {oc.operator or 'the operator'}")
+            if k is not OperatorCommandKind.HEARTBEAT:   # heartbeats: answered only if refused
+                self.receiver.ack(oc, True, v.reason)
+            return Decision(True, v.reason)
+        return None
+
     def handle_command(self, oc: OperatorCommand, source: str = "lcm") -> Decision:
+        if source == "lcm":
+            gated = self._lease_command(oc, source)
+            if gated is not None:
+                return gated
         d = self.sm.command(oc)
         self.commands_handled += 1
         if d.estop_frame:
@@ -570,6 +635,8 @@ class ControllerProcess:
                     + ("accepted" if d.accepted else "REFUSED") + (f" ({d.reason})" if d.reason else ""))
         if source == "lcm":
             self.receiver.ack(oc, d.accepted, d.reason)
+            if not d.accepted:
+                self.commands_refused += 1
         return d
 
     def _forward_push(self, oc: OperatorCommand, source: str) -> int:
@@ -622,9 +689,15 @@ class ControllerProcess:
 
     # ----------------------------------------------------------- status
     def status(self) -> ControllerStatus:
+        h = self.lease.live()
+        malformed = getattr(self.robot, "frames_malformed", None)
         return ControllerStatus(self.sm.state.value, self.sm.state_code, self.sm.fault_reason,
                                 self.robot.status_devices(), self.timer.loop_stats(), self.t,
-                                self.tick_index, self.publisher.stats.dropped)
+                                self.tick_index, self.publisher.stats.dropped,
+                                malformed() if malformed is not None else 0,
+                                h.lease_id if h else 0, h.operator if h else "",
+                                self.lease.age_s() if h else 0.0, self.commands_refused,
+                                self.receiver.stats.auth_failures)
 
     def publish_status(self) -> None:
         self.publisher.submit_status(self.status())
@@ -636,7 +709,31 @@ class ControllerProcess:
                 "transitions": [str(tr) for tr in self.sm.transitions[-50:]],
                 "loop": self.timer.summary(), "telemetry": dataclasses.asdict(self.publisher.stats),
                 "commands": dataclasses.asdict(self.receiver.stats),
-                "exit_code": self.exit_code}
+                "commands_refused": self.commands_refused, "lease_events": self.lease_events,
+                "devices": self._device_summary(), "exit_code": self.exit_code}
+
+    def _device_summary(self) -> list[dict]:
+        """Per device: age, missed samples, decode errors, conflicts, the latched fault."""
+        health = getattr(self.robot, "health", None)
+        if health is None:
+            return []
+        try:
+            h = health()
+        except Exception as e:  # noqa: BLE001 - the summary must still be printed
+            return [{"error": f"{type(e).__name__}: {e}"}]
+        latched = {m.joint: m for m in h.motors}
+        out = []
+        for d in h.devices:
+            row = {"device": d.label, "bus": d.bus, "age_ticks": d.age_ticks,
+                   "missed_ticks": d.missed_ticks, "stale_frames": d.stale_frames,
+                   "duplicate_frames": d.duplicate_frames, "decode_errors": d.decode_errors,
+                   "conflicts": getattr(d, "conflicts", 0)}
+            m = latched.get(d.label)
+            if m is not None:
+                row["mode"] = m.mode.name
+                row["last_fault"] = m.fault.name if m.latched else "NONE"
+            out.append(row)
+        return out
 
     # ----------------------------------------------------------- the loop
     def run(self, max_ticks: int = 0, rt_report: Callable[[list[str]], None] | None = None) -> int:
@@ -660,7 +757,7 @@ class ControllerProcess:
             else:
                 self._run_realtime(max_ticks, gc_on)
         except BaseException as e:  # noqa: BLE001 - any exception => stop commands
-            self.exit_code = 1 if not isinstance(e, KeyboardInterrupt) else 130
+            self.exit_code = EXIT_ERROR if not isinstance(e, KeyboardInterrupt) else EXIT_INTERRUPTED
             self._print(f"hil controller: exception in the loop: {type(e).__name__}: {e}")
             if not isinstance(e, KeyboardInterrupt):
                 self._print(traceback.format_exc().rstrip())
@@ -670,6 +767,9 @@ class ControllerProcess:
                 gc.enable()
                 gc.unfreeze()
         del timer
+        ended = self.state_at_shutdown or self.sm.state
+        if self.exit_code == 0 and ended is State.FAULT:
+            self.exit_code = EXIT_FAULT
         return self.exit_code
 
     def _emergency_stop(self) -> None:
@@ -795,22 +895,52 @@ class ControllerProcess:
 
 
 # =====================================================================  main
+EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_FAULT, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "config" / "controller_process.toml"
+
+
+def _bounded(kind: type, name: str, lo: float, hi: float):
+    """argparse type: a finite ``kind`` in [lo, hi], the error naming the option."""
+    def conv(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{name} must be {'an integer' if kind is int else 'a number'}, got {text!r}") from None
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise argparse.ArgumentTypeError(f"{name} = {text} is outside [{lo:g}, {hi:g}]")
+        return v
+    return conv
+
+
+def _existing_file(name: str):
+    def conv(text: str) -> Path:
+        p = Path(text)
+        if not p.is_file():
+            raise argparse.ArgumentTypeError(f"{name}: no such file: {text!r}")
+        return p
+    return conv
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="hil controller", description="fixed-rate controller process "
-                                 "over the CAN buses (read, estimate, control, safety, write, LCM)")
-    ap.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
+                                 "over the CAN buses (read, estimate, control, safety, write, LCM); "
+                                 "exit 0 clean stop, 1 error, 2 bad arguments/config, 3 ended in "
+                                 "FAULT, 130 interrupted")
+    ap.add_argument("--config", type=_existing_file("--config"), default=DEFAULT_CONFIG)
     ap.add_argument("--clock", choices=CLOCKS, default=None, help="override loop.clock")
-    ap.add_argument("--buses", default=None, help="override the bus config file")
-    ap.add_argument("--port-base", type=int, default=None,
+    ap.add_argument("--buses", type=_existing_file("--buses"), default=None,
+                    help="override the bus config file")
+    ap.add_argument("--port-base", type=_bounded(int, "--port-base", 1024, 65000), default=None,
                     help="udp_multicast buses on ports BASE, BASE+1, ... (unique per run)")
-    ap.add_argument("--lcm-url", default=None, help="override lcm.url")
-    ap.add_argument("--script", default=None, help="TOML command script (see hil.operator)")
-    ap.add_argument("--duration", type=float, default=None, help="override loop.duration_s")
-    ap.add_argument("--max-ticks", type=int, default=0)
-    ap.add_argument("--telemetry-rate", type=float, default=None, help="override lcm.telemetry_rate_hz")
+    ap.add_argument("--lcm-url", default=None, help="override lcm.url (its ttl at most lcm.max_ttl)")
+    ap.add_argument("--script", type=_existing_file("--script"), default=None,
+                    help="TOML command script (see hil.operator)")
+    ap.add_argument("--duration", type=_bounded(float, "--duration", 0.0, 1e7), default=None,
+                    help="override loop.duration_s")
+    ap.add_argument("--max-ticks", type=_bounded(int, "--max-ticks", 0, 10**12), default=0)
+    ap.add_argument("--telemetry-rate", type=_bounded(float, "--telemetry-rate", 0.1, 2000.0),
+                    default=None, help="override lcm.telemetry_rate_hz")
     ap.add_argument("--no-rt", action="store_true", help="skip the real-time set-up")
     return ap
 
@@ -819,24 +949,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     a = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     say = (lambda s: print(s, flush=True))
     try:
-        lc_cfg = load_process_config(a.config, clock=a.clock, buses=a.buses)
+        lc_cfg = load_process_config(a.config, clock=a.clock,
+                                     buses=None if a.buses is None else str(a.buses))
         cfg = lc_cfg.process
         lcm_spec = cfg.lcm
         if a.lcm_url is not None:
             lcm_spec = dataclasses.replace(lcm_spec, url=a.lcm_url)
         if a.telemetry_rate is not None:
-            if not 0.1 <= a.telemetry_rate <= 2000:
-                raise ConfigError(f"--telemetry-rate = {a.telemetry_rate:g} is outside [0.1, 2000]")
             lcm_spec = dataclasses.replace(lcm_spec, telemetry_rate_hz=a.telemetry_rate)
         loop = cfg.loop
         if a.duration is not None:
-            if not (math.isfinite(a.duration) and a.duration >= 0):
-                raise ConfigError(f"--duration = {a.duration}: must be >= 0")
             loop = dataclasses.replace(loop, duration_s=a.duration)
         rt = cfg.realtime
         if a.no_rt:
             rt = dataclasses.replace(rt, enabled=False)
         cfg = dataclasses.replace(cfg, lcm=lcm_spec, loop=loop, realtime=rt)
+        url = check_lcm_url(channels.resolve_url(cfg.lcm.url or None), cfg.lcm.max_ttl,
+                            "--lcm-url" if a.lcm_url is not None else "lcm.url")
+        hmac_key = (read_hmac_key(cfg.lcm.hmac_key_file, "lcm.hmac_key_file")
+                    if cfg.lcm.hmac_key_file else None)
         script = load_script(a.script) if a.script else None
         buses = lc_cfg.buses
         if a.port_base is not None:
@@ -848,27 +979,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         buses = dataclasses.replace(buses, host=host)
     except (ConfigError, ScriptError, ValueError) as e:
         print(f"hil controller: error: {e}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
 
     import can
     import lcm
 
     from drivers.robot_bus import RobotBus
     from hil.robot_io import CanRobotIO
-    url = channels.resolve_url(cfg.lcm.url or None)
     try:
         bus = RobotBus(buses)
     except (can.CanError, OSError) as e:
         print(f"hil controller: error: {e}", file=sys.stderr)
-        return 1
+        return EXIT_ERROR
     robot = CanRobotIO(bus)
     proc = None
     try:
         lc = lcm.LCM(url)
-        proc = ControllerProcess(cfg, lc_cfg.params, robot, lc, script=script, out=say)
+        proc = ControllerProcess(cfg, lc_cfg.params, robot, lc, script=script, out=say,
+                                 hmac_key=hmac_key)
         say(f"hil controller: ready clock={proc.clock} rate={cfg.loop.rate_hz:g}Hz "
             f"buses={','.join(b.name for b in buses.buses)} rx_deadline={deadline:g}ms lcm={url} "
-            f"d_inf={proc.safety.d_inf:.3f}m cp_fall={proc.safety.cp_limit:.3f}m"
+            f"d_inf={proc.safety.d_inf:.3f}m cp_fall={proc.safety.cp_limit:.3f}m "
+            f"lease_timeout={cfg.operator.lease_timeout_s:g}s "
+            f"auth={'hmac-sha256' if hmac_key else 'off'}"
             + (f" script={len(script)} entries" if script else ""))
         if proc.clock == "lockstep":
             say("hil controller: real-time set-up skipped (lock-step clock)")

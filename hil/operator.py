@@ -1,8 +1,9 @@
 """Operator side: one-shot commands, the interactive console, and command scripts.
 
+    hil cmd take [--hold-s S]              # hold the operator lease (Ctrl-C releases it)
     hil cmd stand
     hil cmd walk [--steps N] [--step-length M] [--step-width M] [--step-time S]
-    hil cmd stop | estop | clear
+    hil cmd stop | estop | clear | release
     hil cmd push --impulse NS --direction left|right|forward|backward [--duration S]
     hil cmd sim-reset                      # straight to the fake robot (sim_command_t)
     hil console [--plain] [--duration S]   # curses UI (keys below); --plain: text lines
@@ -13,9 +14,19 @@ when accepted, 1 with the reason when refused, 3 when no ack came, 2 on bad
 arguments. Every option is checked locally against ``lcmtypes.messages.LIMITS``
 before anything is sent.
 
+The operator lease (``hil.operator_lease``): anyone may ``estop``; every other
+command needs the lease. ``hil cmd take`` takes it and keeps it alive with
+heartbeats while it runs (the dead-man: when it dies, a walking robot stops and
+stands); other ``hil cmd`` invocations of the same user and URL use that lease (a
+lease file in ``$XDG_RUNTIME_DIR``). Without a held lease, ``hil cmd`` takes one
+for its own command: ``walk`` then stays, heartbeating, until the walk is over
+(Ctrl-C sends stop first), the others release it at once. ``--key FILE`` signs
+the commands (HMAC-SHA256) for a controller that requires it.
+
 Console keys: s stand, w walk (N steps of the set length), x stop, e / space e-stop,
 c clear, arrows push (left/right/forward/backward, the set impulse), + / - impulse
-+-5 Ns, [ / ] steps -+1, r reset the fake robot, q quit.
++-5 Ns, [ / ] steps -+1, r reset the fake robot, t take the lease again, q quit.
+The console takes the lease when it starts and renews it while it runs.
 
 Scripts (``hil controller --script FILE``, and ``hil.hil_run``): a TOML list of
 operator commands with triggers, fired in order, each when all of its triggers
@@ -41,7 +52,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import itertools
 import math
 import os
 import sys
@@ -221,9 +231,11 @@ def _lcm(url: str | None):
 
 
 def send_command(lc, cmd: OperatorCommand | SimCommand, timeout_s: float = 1.0,
-                 retries: int = 2) -> CommandAck:
+                 retries: int = 2, client=None) -> CommandAck:
     """Publish ``cmd`` and return its ack (TimeoutError when none comes)."""
     from hil.lcm_bridge import CommandClient
+    if client is not None:
+        return client.send(cmd, timeout_s=timeout_s, retries=retries)
     kind = "operator" if isinstance(cmd, OperatorCommand) else "sim"
     client = CommandClient(lc, kind=kind)
     try:
@@ -244,22 +256,64 @@ def _positive(name: str):
     return conv
 
 
+def _int_range(name: str, lo: int, hi: int):
+    def conv(s: str) -> int:
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{name} = {v} is outside [{lo}, {hi}]")
+        return v
+    return conv
+
+
+def _url(s: str) -> str:
+    from hil.process_config import LCM_SCHEMES
+    from urllib.parse import urlsplit
+    if urlsplit(s).scheme not in LCM_SCHEMES:
+        raise argparse.ArgumentTypeError(f"--url {s!r} is not an LCM URL (scheme one of "
+                                         f"{', '.join(LCM_SCHEMES)})")
+    return s
+
+
+def _key_file(s: str) -> bytes:
+    from hil.config import ConfigError
+    from hil.process_config import read_hmac_key
+    try:
+        return read_hmac_key(s, "--key")
+    except ConfigError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
 _number = finite_arg
 
 
 def build_cmd_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="hil cmd", description="send one operator command and "
                                  "wait for its ack (exit 0 accepted, 1 refused, 3 no ack)")
-    ap.add_argument("--url", default=None, help=f"LCM URL (default $LCM_DEFAULT_URL or "
-                    f"{channels.DEFAULT_HIL_URL})")
+    ap.add_argument("--url", type=_url, default=None, help=f"LCM URL (default $LCM_DEFAULT_URL "
+                    f"or {channels.DEFAULT_HIL_URL})")
     ap.add_argument("--timeout", type=_positive("--timeout"), default=1.0,
                     help="seconds to wait for the ack per attempt (default 1)")
-    ap.add_argument("--retries", type=int, default=2, help="resends after a timeout (default 2)")
+    ap.add_argument("--retries", type=_int_range("--retries", 0, 100), default=2,
+                    help="resends after a timeout (default 2)")
+    ap.add_argument("--lease", type=_int_range("--lease", 1, 2**63 - 1), default=None,
+                    help="use this operator lease (default: the one `hil cmd take` holds, "
+                         "else a lease of its own for this command)")
+    ap.add_argument("--key", type=_key_file, default=None, metavar="FILE",
+                    help="HMAC key file: sign the commands (controllers with lcm.hmac_key_file)")
+    ap.add_argument("--operator", default=None, help="operator name shown in the status "
+                    "(default user@host)")
     sub = ap.add_subparsers(dest="command", required=True)
-    for name in ("stand", "stop", "estop", "clear", "sim-reset"):
+    for name in ("stand", "stop", "estop", "clear", "release", "sim-reset"):
         sub.add_parser(name)
+    t = sub.add_parser("take", help="take the operator lease and hold it while running")
+    t.add_argument("--hold-s", type=_positive("--hold-s"), default=None, metavar="S",
+                   help="release after S seconds (default: until Ctrl-C / SIGTERM)")
     w = sub.add_parser("walk")
-    w.add_argument("--steps", type=int, default=0, help="number of steps (0 = until stop)")
+    w.add_argument("--steps", type=_int_range("--steps", 0, LIMITS.steps_max), default=0,
+                   help="number of steps (0 = until stop)")
     w.add_argument("--step-length", type=_number("--step-length"), default=0.0, metavar="M")
     w.add_argument("--step-width", type=_number("--step-width"), default=None, metavar="M")
     w.add_argument("--step-time", type=_number("--step-time"), default=None, metavar="S")
@@ -280,7 +334,104 @@ def command_from_args(a: argparse.Namespace) -> OperatorCommand | SimCommand:
         push = PushParams(a.impulse, a.direction, a.duration)
     return OperatorCommand(kind, 0, getattr(a, "steps", 0), getattr(a, "step_length", 0.0),
                            getattr(a, "step_width", None), getattr(a, "step_time", None),
-                           push).validate(LIMITS)
+                           push, operator=a.operator or "").validate(LIMITS)
+
+
+# --------------------------------------------------------------- the lease file
+def lease_file(url: str) -> Path:
+    """Where ``hil cmd take`` tells the user's other ``hil cmd`` which lease it holds."""
+    import hashlib
+    import tempfile
+    base = Path(os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir())
+    tag = hashlib.sha256(url.encode()).hexdigest()[:12]
+    return base / f"hubo-hil-lease-{os.getuid()}-{tag}.json"
+
+
+def read_lease_file(url: str) -> int | None:
+    """The lease id held by a live ``hil cmd take`` of this user on ``url``, else None."""
+    import json
+    path = lease_file(url)
+    try:
+        d = json.loads(path.read_text())
+        pid, lease = int(d["pid"]), int(d["lease_id"])
+        if d.get("url") != url or lease <= 0:
+            return None
+        os.kill(pid, 0)                      # the holder still runs
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return lease
+
+
+def _write_lease_file(url: str, lease_id: int) -> Path:
+    import json
+    path = lease_file(url)
+    tmp = path.with_suffix(".tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        json.dump({"pid": os.getpid(), "lease_id": lease_id, "url": url}, fh)
+    os.replace(tmp, path)
+    return path
+
+
+def _hold(client, lc, a, url: str) -> int:
+    """``hil cmd take``: hold the lease until Ctrl-C / SIGTERM / ``--hold-s``."""
+    import signal
+    stop = []
+
+    def on_signal(signum, frame):
+        stop.append(signum)
+    old = {sg: signal.signal(sg, on_signal) for sg in (signal.SIGINT, signal.SIGTERM)}
+    path = _write_lease_file(url, client.lease_id)
+    print(f"hil cmd: take: holding lease {client.lease_id} (Ctrl-C releases it; other "
+          f"`hil cmd` use it)", flush=True)
+    client.start_heartbeat(0.1)
+    end = None if a.hold_s is None else time.monotonic() + a.hold_s
+    try:
+        while not stop and (end is None or time.monotonic() < end):
+            lc.handle_timeout(100)
+    finally:
+        for sg, h in old.items():
+            signal.signal(sg, h)
+        try:
+            path.unlink()
+        except OSError:
+            pass
+    try:
+        ack = client.release(a.timeout, a.retries)
+        print(f"hil cmd: release: {'accepted' if ack.accepted else 'refused: ' + ack.reason}")
+    except TimeoutError:
+        print("hil cmd: release: no answer (the lease lapses by itself)", file=sys.stderr)
+    return EXIT_ACCEPTED
+
+
+def _follow_walk(client, lc) -> None:
+    """Keep the lease (heartbeats) until the controller's status says the walk is over;
+    Ctrl-C sends stop and waits for it."""
+    from hil.lcm_bridge import MessageCollector
+    col = MessageCollector(lc, channels.STATUS, maxlen=4)
+    client.start_heartbeat(0.1)
+    seen_walk, stopping = False, False
+    print("hil cmd: walk: holding the lease until the walk is over (Ctrl-C: stop)", flush=True)
+    try:
+        while True:
+            try:
+                lc.handle_timeout(100)
+            except KeyboardInterrupt:
+                if not stopping:
+                    stopping = True
+                    ack = client.send(OperatorCommand(OperatorCommandKind.STOP), 1.0, 2)
+                    print(f"hil cmd: stop: {'accepted' if ack.accepted else 'refused: ' + ack.reason}",
+                          flush=True)
+                continue
+            for st in col.messages:
+                if st.state in ("walk", "stopping"):
+                    seen_walk = True
+                elif seen_walk or st.state in ("fault", "estop", "shutdown", "damping"):
+                    print(f"hil cmd: walk: over (state {st.state})", flush=True)
+                    return
+            col.messages.clear()
+    finally:
+        col.close()
 
 
 def cmd_main(argv: Sequence[str] | None = None, lc=None) -> int:
@@ -292,21 +443,53 @@ def cmd_main(argv: Sequence[str] | None = None, lc=None) -> int:
         a = ap.parse_args(args)
     except SystemExit as e:
         return EXIT_USAGE if e.code else 0
-    if a.retries < 0 or a.retries > 100:
-        print(f"hil cmd: error: --retries must be in 0..100, got {a.retries}", file=sys.stderr)
+    if a.operator is not None and (len(a.operator) > 64 or not a.operator.isprintable()):
+        print("hil cmd: error: --operator must be printable text of at most 64 characters",
+              file=sys.stderr)
         return EXIT_USAGE
     try:
-        cmd = command_from_args(a)
+        cmd = command_from_args(a) if a.command != "take" else None
     except CommandError as e:
         print(f"hil cmd: error: {e}", file=sys.stderr)
         return EXIT_USAGE
-    lc = lc if lc is not None else _lcm(a.url)
+    from hil.lcm_bridge import CommandClient
+    url = channels.resolve_url(a.url)
     try:
-        ack = send_command(lc, cmd, a.timeout, a.retries)
+        lc = lc if lc is not None else _lcm(a.url)
+    except (RuntimeError, OSError) as e:
+        print(f"hil cmd: error: --url {url!r}: cannot open LCM: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    sim = isinstance(cmd, SimCommand)
+    client = CommandClient(lc, kind="sim" if sim else "operator", hmac_key=a.key,
+                           operator=a.operator)
+    own = False                 # this invocation took a lease of its own
+    try:
+        if not sim and (cmd is None or cmd.command is not OperatorCommandKind.ESTOP):
+            held = a.lease or (read_lease_file(url) if cmd is not None else None)
+            if held:
+                client.lease_id = held
+            else:
+                ack = client.take(a.timeout, a.retries)
+                if not ack.accepted:
+                    print(f"hil cmd: take: refused: {ack.reason}", file=sys.stderr)
+                    return EXIT_REFUSED
+                own = True
+            if cmd is None:
+                return _hold(client, lc, a, url)
+        ack = send_command(lc, cmd, a.timeout, a.retries, client=client)
+        if ack.accepted and own and cmd.command is OperatorCommandKind.WALK:
+            _follow_walk(client, lc)
     except TimeoutError as e:
         print(f"hil cmd: {a.command}: no answer: {e} (is the controller / simulator running "
               "on this LCM URL?)", file=sys.stderr)
         return EXIT_NO_ACK
+    finally:
+        if own and cmd is not None and cmd.command is not OperatorCommandKind.RELEASE:
+            try:
+                client.release(a.timeout, 0)
+            except TimeoutError:
+                pass                          # the lease lapses by itself
+        client.close()
     if ack.accepted:
         print(f"hil cmd: {a.command}: accepted" + (f" ({ack.reason})" if ack.reason else ""))
         return EXIT_ACCEPTED
@@ -336,7 +519,7 @@ class ConsoleModel:
 
 
 KEYS_HELP = ("s stand  w walk  x stop  e/space E-STOP  c clear  arrows push  "
-             "+/- impulse  [/] steps  r reset sim  q quit")
+             "+/- impulse  [/] steps  r reset sim  t take lease  q quit")
 
 
 def key_to_command(key: str, m: ConsoleModel) -> OperatorCommand | SimCommand | str | None:
@@ -360,6 +543,8 @@ def key_to_command(key: str, m: ConsoleModel) -> OperatorCommand | SimCommand | 
         return OperatorCommand(K.CLEAR)
     if key == "r":
         return SimCommand(SimCommandKind.RESET)
+    if key == "t":
+        return "take"
     if key in push_dirs:
         return OperatorCommand(K.PUSH, push=PushParams(m.impulse_ns, push_dirs[key],
                                                        m.push_duration_s))
@@ -390,6 +575,10 @@ def render_lines(m: ConsoleModel, now: float | None = None, width: int = 100) ->
         stale = f"   [status {age:.1f} s old]" if age > 1.0 else ""
         out.append(f"state: {st.state.upper():9s} t={st.t:8.3f} s  tick {st.tick}{stale}")
         out.append(f"fault: {st.fault_reason or '-'}")
+        lease = (f"held by {st.lease_operator or '?'} (lease {st.lease_id}, heartbeat "
+                 f"{st.lease_age_s:.2f} s ago)" if st.lease_id else "nobody holds it")
+        out.append(f"lease: {lease}; refused commands {st.commands_refused}, "
+                   f"auth failures {st.auth_failures}, malformed CAN frames {st.frames_malformed}")
         lp = st.loop
         pct = 100.0 * lp.overruns / lp.ticks if lp.ticks else 0.0
         out.append(f"loop:  tick (read..LCM) p50 {lp.compute_us_p50:5.0f} us p99 {lp.compute_us_p99:5.0f}"
@@ -426,55 +615,91 @@ def render_lines(m: ConsoleModel, now: float | None = None, width: int = 100) ->
 
 
 class ConsoleLink:
-    """LCM side of the console: subscriptions and non-blocking command sending."""
+    """LCM side of the console: subscriptions, the operator lease (taken at start,
+    renewed from ``pump``) and non-blocking command sending."""
 
-    def __init__(self, lc, model: ConsoleModel, ack_timeout_s: float = 3.0):
-        from hil.lcm_bridge import MessageCollector
+    HEARTBEAT_S = 0.1
+
+    def __init__(self, lc, model: ConsoleModel, ack_timeout_s: float = 3.0,
+                 hmac_key: bytes | None = None, operator: str | None = None):
+        from hil.lcm_bridge import CommandClient, MessageCollector
         from lcmtypes import codec
         from lcmtypes.hubo_lcm import command_ack_t
         self.lc, self.m, self.codec = lc, model, codec
         self._status = MessageCollector(lc, channels.STATUS, maxlen=1)
         self._tel = MessageCollector(lc, channels.TELEMETRY, maxlen=1)
         self._truth = MessageCollector(lc, channels.GROUND_TRUTH, maxlen=1)
-        self._ids = itertools.count((time.time_ns() // 1000) & 0x7FFFFFFFFFFF)
-        self._pending: dict[int, tuple[str, float]] = {}
+        # stamping and signing only: the console never blocks on an ack
+        self.client = CommandClient(lc, hmac_key=hmac_key, operator=operator)
+        self.client.close()            # (its ack subscription: the console has its own)
+        self._pending: dict[tuple[int, int], tuple[str, float]] = {}
         self._ack_t = command_ack_t
         self.ack_timeout_s = ack_timeout_s
+        self._last_beat = -math.inf
+        self.have_lease = False
         self._subs = [lc.subscribe(channels.OPERATOR_ACK, self._on_ack),
                       lc.subscribe(channels.SIM_ACK, self._on_ack)]
+
+    def take(self) -> None:
+        """Ask for the lease (a new random id); the ack says whether it was granted."""
+        import secrets
+        self.client.lease_id = secrets.randbits(62) + 1
+        self.have_lease = False
+        self.send(OperatorCommand(OperatorCommandKind.TAKE, lease_id=self.client.lease_id))
 
     def _on_ack(self, channel: str, data: bytes) -> None:
         try:
             a = self.codec.ack_from_lcm(self._ack_t.decode(data))
-        except Exception:
+        except Exception:  # noqa: BLE001 - garbage on the ack channel
             return
-        p = self._pending.pop(a.request_id, None)
+        key = (a.lease_id, a.request_id)
+        p = self._pending.pop(key, None)
         if p is None:
+            if a.lease_id == self.client.lease_id and a.lease_id and not a.accepted:
+                self.have_lease = False            # a refused heartbeat: the lease is gone
+                self.m.note(f"lease lost: {a.reason} (t: take it again)")
             return
+        if p[0] == "take":
+            self.have_lease = a.accepted
         self.m.note(f"{p[0]}: {'accepted' if a.accepted else 'REFUSED'}"
                     + (f" - {a.reason}" if a.reason else ""))
 
     def send(self, cmd: OperatorCommand | SimCommand) -> None:
-        cmd = dataclasses.replace(cmd, request_id=next(self._ids))
         try:
-            if isinstance(cmd, OperatorCommand):
-                msg, ch, name = (self.codec.operator_command_to_lcm(cmd), channels.OPERATOR_COMMAND,
-                                 cmd.command.value)
-            else:
-                msg, ch, name = (self.codec.sim_command_to_lcm(cmd), channels.SIM_COMMAND,
-                                 f"sim {cmd.command.value}")
+            cmd = self.client._stamp(cmd) if isinstance(cmd, OperatorCommand) else \
+                dataclasses.replace(cmd, request_id=self.client.next_request_id())
+            data = self.client._encode(cmd)
         except CommandError as e:
             self.m.note(f"not sent: {e}")
             return
-        if isinstance(cmd, OperatorCommand) and cmd.push is not None:
-            name += f" {cmd.push.impulse_ns:g} Ns {cmd.push.direction}"
-        self._pending[cmd.request_id] = (name, time.monotonic() + self.ack_timeout_s)
-        self.lc.publish(ch, msg.encode())
+        if isinstance(cmd, OperatorCommand):
+            ch, name = channels.OPERATOR_COMMAND, cmd.command.value
+            if cmd.push is not None:
+                name += f" {cmd.push.impulse_ns:g} Ns {cmd.push.direction}"
+            key = (cmd.lease_id, cmd.request_id)
+        else:
+            ch, name, key = channels.SIM_COMMAND, f"sim {cmd.command.value}", (0, cmd.request_id)
+        self._pending[key] = (name, time.monotonic() + self.ack_timeout_s)
+        self.lc.publish(ch, data)
+
+    def release(self) -> None:
+        """Give the lease back (best effort: unanswered, it lapses by itself)."""
+        if self.have_lease:
+            self.send(OperatorCommand(OperatorCommandKind.RELEASE))
+            self.have_lease = False
+
+    def heartbeat_if_due(self) -> None:
+        now = time.monotonic()
+        if self.have_lease and now - self._last_beat >= self.HEARTBEAT_S:
+            self._last_beat = now
+            self.client.heartbeat()
 
     def pump(self, timeout_ms: int) -> None:
-        """Handle LCM for up to ``timeout_ms`` (then everything pending)."""
+        """Handle LCM for up to ``timeout_ms`` (then everything pending); renew the
+        lease on the way."""
         end = time.monotonic() + timeout_ms / 1000.0
         while True:
+            self.heartbeat_if_due()
             rem = int((end - time.monotonic()) * 1000)
             if self.lc.handle_timeout(max(0, rem)) <= 0:
                 break
@@ -493,29 +718,40 @@ class ConsoleLink:
         if self._truth.messages:
             self.m.truth = self._truth.messages[-1]
             self._truth.messages.clear()
-        for rid, (name, deadline) in list(self._pending.items()):
+        self.heartbeat_if_due()
+        for key, (name, deadline) in list(self._pending.items()):
             if now > deadline:
-                del self._pending[rid]
+                del self._pending[key]
                 self.m.note(f"{name}: no ack within {self.ack_timeout_s:g} s")
 
 
 def console_main(argv: Sequence[str] | None = None, lc=None) -> int:
     ap = argparse.ArgumentParser(prog="hil console", description="interactive operator console "
                                  "(live state, faults, CP / cZMP, loop timing; keys send commands)")
-    ap.add_argument("--url", default=None, help=f"LCM URL (default $LCM_DEFAULT_URL or "
-                    f"{channels.DEFAULT_HIL_URL})")
+    ap.add_argument("--url", type=_url, default=None, help=f"LCM URL (default $LCM_DEFAULT_URL "
+                    f"or {channels.DEFAULT_HIL_URL})")
     ap.add_argument("--plain", action="store_true",
                     help="no curses: print the screen as text every --interval seconds")
     ap.add_argument("--interval", type=_positive("--interval"), default=1.0)
     ap.add_argument("--duration", type=_positive("--duration"), default=None,
                     help="exit after this many seconds (default: until q / Ctrl-C)")
+    ap.add_argument("--key", type=_key_file, default=None, metavar="FILE",
+                    help="HMAC key file: sign the commands (controllers with lcm.hmac_key_file)")
+    ap.add_argument("--observe", action="store_true",
+                    help="watch only: do not take the operator lease")
     try:
         a = ap.parse_args(list(sys.argv[1:] if argv is None else argv))
     except SystemExit as e:
         return EXIT_USAGE if e.code else 0
-    lc = lc if lc is not None else _lcm(a.url)
+    try:
+        lc = lc if lc is not None else _lcm(a.url)
+    except (RuntimeError, OSError) as e:
+        print(f"hil console: error: --url: cannot open LCM: {e}", file=sys.stderr)
+        return EXIT_USAGE
     model = ConsoleModel()
-    link = ConsoleLink(lc, model)
+    link = ConsoleLink(lc, model, hmac_key=a.key)
+    if not a.observe:
+        link.take()
     end = None if a.duration is None else time.monotonic() + a.duration
     if a.plain or not sys.stdout.isatty():
         try:
@@ -528,6 +764,8 @@ def console_main(argv: Sequence[str] | None = None, lc=None) -> int:
                 sys.stdout = open(os.devnull, "w")   # no second error at exit
             except OSError:
                 pass
+        finally:
+            link.release()
         return 0
     import curses
 
@@ -545,6 +783,9 @@ def console_main(argv: Sequence[str] | None = None, lc=None) -> int:
                 cmd = key_to_command(key, model)
                 if cmd == "quit":
                     return
+                if cmd == "take":
+                    link.take()
+                    continue
                 if cmd is not None:
                     link.send(cmd)
             h, w = scr.getmaxyx()
@@ -561,6 +802,8 @@ def console_main(argv: Sequence[str] | None = None, lc=None) -> int:
         curses.wrapper(ui)
     except KeyboardInterrupt:
         pass
+    finally:
+        link.release()
     return 0
 
 

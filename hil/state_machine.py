@@ -262,6 +262,19 @@ class StateMachine:
         self._go(State.FAULT, reason)
         return True
 
+    def lease_lost(self, reason: str, action: str = "stop") -> bool:
+        """The operator's lease expired (or was released) while the robot walks: the
+        dead-man. ``action`` "stop": finish the step and stand (STOPPING); "damping":
+        FAULT (safe commands at once). Standing, nothing changes. True if the state
+        changed."""
+        if self.state is State.WALK and action == "stop":
+            self._stop_pulse = True
+            self._go(State.STOPPING, reason)
+            return True
+        if self.state in (State.WALK, State.STOPPING) and action == "damping":
+            return self.fault(reason)
+        return False
+
     def shutdown(self, reason: str) -> None:
         if self.state in (State.SHUTDOWN, State.DAMPING, State.EXIT):
             return

@@ -108,6 +108,13 @@ def status_to_lcm(s: ControllerStatus, *, seq: int = 0,
     m.age_ticks = [int(d.age_ticks) for d in s.devices]
     m.missed = [int(d.missed) for d in s.devices]
     m.error_frames = [int(d.error_frames) for d in s.devices]
+    m.conflicts = [int(d.conflicts) for d in s.devices]
+    m.frames_malformed = int(s.frames_malformed)
+    m.lease_id = int(s.lease_id)
+    m.lease_operator = str(s.lease_operator)
+    m.lease_age_s = float(s.lease_age_s)
+    m.commands_refused = int(s.commands_refused)
+    m.auth_failures = int(s.auth_failures)
     lp = s.loop
     m.ticks = int(lp.ticks)
     m.compute_us_p50 = float(lp.compute_us_p50)
@@ -125,12 +132,13 @@ def status_from_lcm(m: controller_status_t) -> ControllerStatus:
         code = ControllerState(m.state_code)
     except ValueError:
         code = ControllerState.UNKNOWN
-    devices = [DeviceHealth(n, a, mi, e) for n, a, mi, e in
-               zip(m.device_names, m.age_ticks, m.missed, m.error_frames)]
+    devices = [DeviceHealth(n, a, mi, e, c) for n, a, mi, e, c in
+               zip(m.device_names, m.age_ticks, m.missed, m.error_frames, m.conflicts)]
     loop = LoopStats(m.ticks, m.compute_us_p50, m.compute_us_p99, m.compute_us_max,
                      m.lateness_us_p99, m.lateness_us_max, m.overruns)
     return ControllerStatus(m.state, code, m.fault_reason, devices, loop, m.t, m.tick,
-                            m.telemetry_drops)
+                            m.telemetry_drops, m.frames_malformed, m.lease_id, m.lease_operator,
+                            m.lease_age_s, m.commands_refused, m.auth_failures)
 
 
 # ---------------------------------------------------------------- operator commands
@@ -149,6 +157,9 @@ def operator_command_to_lcm(cmd: OperatorCommand, *, seq: int = 0, utime: int | 
     if c.push is not None:
         m.impulse_ns, m.push_direction, m.push_duration_s = (c.push.impulse_ns,
                                                              c.push.direction, c.push.duration_s)
+    m.lease_id = c.lease_id
+    m.operator_name = c.operator
+    m.auth_len, m.auth = 0, b""
     return m
 
 
@@ -163,7 +174,8 @@ def operator_command_from_lcm(m: operator_command_t,
     if kind is OperatorCommandKind.PUSH:
         push = PushParams(m.impulse_ns, m.push_direction, m.push_duration_s)
     cmd = OperatorCommand(kind, m.request_id, m.steps, m.step_length,
-                          None if sw == 0.0 else sw, None if st == 0.0 else st, push)
+                          None if sw == 0.0 else sw, None if st == 0.0 else st, push,
+                          m.lease_id, m.operator_name)
     return cmd.validate(limits)
 
 
@@ -172,6 +184,7 @@ def ack_to_lcm(a: CommandAck, *, seq: int = 0, utime: int | None = None) -> comm
     m = command_ack_t()
     m.utime = now_utime() if utime is None else int(utime)
     m.seq = int(seq)
+    m.lease_id = int(a.lease_id)
     m.request_id = int(a.request_id)
     m.accepted = bool(a.accepted)
     m.reason = str(a.reason)
@@ -179,7 +192,7 @@ def ack_to_lcm(a: CommandAck, *, seq: int = 0, utime: int | None = None) -> comm
 
 
 def ack_from_lcm(m: command_ack_t) -> CommandAck:
-    return CommandAck(m.request_id, bool(m.accepted), m.reason)
+    return CommandAck(m.request_id, bool(m.accepted), m.reason, m.lease_id)
 
 
 # ---------------------------------------------------------------- sim commands

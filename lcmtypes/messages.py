@@ -58,6 +58,14 @@ class OperatorCommandKind(str, enum.Enum):
     ESTOP = "estop"
     CLEAR = "clear"
     PUSH = "push"
+    TAKE = "take"             # the operator lease (hil.operator_lease)
+    RELEASE = "release"
+    HEARTBEAT = "heartbeat"
+
+
+LEASE_COMMANDS = frozenset({OperatorCommandKind.TAKE, OperatorCommandKind.RELEASE,
+                            OperatorCommandKind.HEARTBEAT})
+OPERATOR_NAME_MAX = 64
 
 
 class SimCommandKind(str, enum.Enum):
@@ -154,11 +162,18 @@ class OperatorCommand:
     step_width: float | None = None     # walk: m, None = configured
     step_time: float | None = None      # walk: s, None = configured
     push: PushParams | None = None      # push only
+    lease_id: int = 0                   # the operator lease (0 = none: estop only)
+    operator: str = ""                  # who sent it (user@host)
 
     def validate(self, limits: CommandLimits = LIMITS) -> "OperatorCommand":
         """Return a normalised copy; raise :class:`CommandError` if invalid."""
         kind = _kind(OperatorCommandKind, self.command, "command")
         rid = _int_in_range("request_id", self.request_id, -INT64_MAX - 1, INT64_MAX)
+        lease = _int_in_range("lease_id", self.lease_id, 0, INT64_MAX)
+        who = self.operator if isinstance(self.operator, str) else None
+        if who is None or len(who) > OPERATOR_NAME_MAX or not who.isprintable():
+            raise CommandError("operator_name", self.operator,
+                               f"must be printable text of at most {OPERATOR_NAME_MAX} characters")
         steps = _int_in_range("steps", self.steps, 0, limits.steps_max)
         sl = _in_range("step_length", self.step_length, -limits.step_length_max_m,
                        limits.step_length_max_m, "m")
@@ -172,7 +187,7 @@ class OperatorCommand:
             if self.push is None:
                 raise CommandError("impulse_ns", None, "a push needs impulse_ns, direction, duration_s")
             push = self.push.validated(limits)
-        return OperatorCommand(kind, rid, steps, sl, sw, st, push)
+        return OperatorCommand(kind, rid, steps, sl, sw, st, push, lease, who)
 
     def to_intent(self) -> OperatorIntent | None:
         """The control core's view of stand / walk / stop; None for the others
@@ -192,6 +207,7 @@ class CommandAck:
     request_id: int
     accepted: bool
     reason: str = ""
+    lease_id: int = 0
 
 
 @dataclass
@@ -255,6 +271,7 @@ class DeviceHealth:
     age_ticks: int = 0        # ticks since the last fresh sample
     missed: int = 0           # cumulative missed samples
     error_frames: int = 0     # cumulative CAN error frames
+    conflicts: int = 0        # frames of a second sender on the device's ids
 
 
 @dataclass
@@ -289,6 +306,12 @@ class ControllerStatus:
     t: float = 0.0
     tick: int = 0
     telemetry_drops: int = 0
+    frames_malformed: int = 0       # CAN frames dropped at the transport boundary
+    lease_id: int = 0               # 0 = no operator holds the lease
+    lease_operator: str = ""
+    lease_age_s: float = 0.0
+    commands_refused: int = 0
+    auth_failures: int = 0
 
 
 @dataclass

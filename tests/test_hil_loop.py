@@ -52,6 +52,22 @@ class RecordingPlant(BridgedPlant):
         super().set_commands(cmd)
 
 
+LEASE = 4242                    # the operator lease the rig takes at start
+
+
+class OperatorAcks(MessageCollector):
+    """The operator acks, without the answer to the rig's own take (request id 1)."""
+
+    def __init__(self, lc):
+        super().__init__(lc, channels.OPERATOR_ACK)
+
+    def _on(self, channel, data):
+        super()._on(channel, data)
+        if self.messages and self.messages[-1].request_id == 1 \
+                and self.messages[-1].lease_id == LEASE:
+            self.messages.pop()
+
+
 @dataclasses.dataclass
 class Rig:
     proc: ControllerProcess
@@ -59,11 +75,19 @@ class Rig:
     plant: RecordingPlant
     lc: lcm.LCM
     lines: list[str]
+    lease: int = LEASE          # the test's operator lease (0: send without one)
+    heartbeat: bool = True      # renew it every 25 ticks while running
+    _rid: int = 1_000_000
+    _taken: bool = False        # the lease is taken before the first command needing it
 
     def run_until(self, cond, max_ticks: int, what: str = "") -> int:
         for n in range(max_ticks):
             if cond():
                 return n
+            if self.heartbeat and self._taken and self.proc.tick_index % 25 == 0:
+                self._rid += 1
+                self._publish(OperatorCommand(K.HEARTBEAT, request_id=self._rid,
+                                              lease_id=self.lease))
             if not self.proc.tick():
                 break
         if cond():
@@ -75,8 +99,17 @@ class Rig:
     def state_is(self, s: State):
         return lambda: self.proc.sm.state is s
 
-    def send(self, cmd: OperatorCommand, rid: int) -> None:
-        cmd = dataclasses.replace(cmd, request_id=rid)
+    def send(self, cmd: OperatorCommand, rid: int, lease: int | None = None) -> None:
+        lease = self.lease if lease is None else lease
+        if cmd.command is not K.ESTOP and not cmd.lease_id:
+            cmd = dataclasses.replace(cmd, lease_id=lease)
+        if lease == self.lease and not self._taken and cmd.command is not K.ESTOP:
+            self._taken = True
+            self._publish(OperatorCommand(K.TAKE, request_id=1, lease_id=self.lease,
+                                          operator="test"))
+        self._publish(dataclasses.replace(cmd, request_id=rid))
+
+    def _publish(self, cmd: OperatorCommand) -> None:
         self.lc.publish(channels.OPERATOR_COMMAND, codec.operator_command_to_lcm(cmd).encode())
 
     def fault_tick(self) -> int:
@@ -106,9 +139,10 @@ def rig(script=None, emu_cfg: EmulatorConfig | None = None, wrap=None, **section
     lines: list[str] = []
     proc = ControllerProcess(cfg, params, robot, lc,
                              script=parse_script({"command": script}) if script else None,
-                             out=lines.append)
+                             out=lines.append, lease_clock=lambda: proc.t)
+    r = Rig(proc, emu, plant, lc, lines)
     try:
-        yield Rig(proc, emu, plant, lc, lines)
+        yield r
     finally:
         proc.close()
         bus.close()
@@ -272,7 +306,7 @@ def test_torque_limit_faults_within_one_tick():
 
 def test_push_forwarded_to_the_simulator_and_a_fall_is_detected():
     with rig(STAND_SCRIPT) as r:
-        acks = MessageCollector(r.lc, channels.OPERATOR_ACK)
+        acks = OperatorAcks(r.lc)
         _standing(r, 50)
         r.send(OperatorCommand(K.PUSH, push=PushParams(150.0, "left", 0.1)), rid=77)
         r.run_until(lambda: acks.messages, 10, "push ack")
@@ -288,7 +322,7 @@ def test_push_forwarded_to_the_simulator_and_a_fall_is_detected():
 
 def test_latched_driver_fault_then_walk_refused_then_clear():
     with rig(STAND_SCRIPT) as r:
-        acks = MessageCollector(r.lc, channels.OPERATOR_ACK)
+        acks = OperatorAcks(r.lc)
         _standing(r, 30)
         m = r.emu.motors["r_knee"]
         m.fault = p.Fault.OVER_CURRENT
@@ -310,7 +344,7 @@ def test_latched_driver_fault_then_walk_refused_then_clear():
 
 def test_estop_latches_the_drivers_and_clear_returns_through_init():
     with rig(STAND_SCRIPT) as r:
-        acks = MessageCollector(r.lc, channels.OPERATOR_ACK)
+        acks = OperatorAcks(r.lc)
         _standing(r, 20)
         r.send(OperatorCommand(K.ESTOP), rid=9)
         r.run_until(r.state_is(State.ESTOP), 5, "ESTOP")

@@ -31,14 +31,18 @@ class Responder:
     """Answers operator commands on the same memq LCM (refuses walk, accepts the rest)."""
 
     def __init__(self, lc):
-        self.lc, self.got = lc, []
+        self.lc, self.got, self.leases = lc, [], []
         lc.subscribe(channels.OPERATOR_COMMAND, self._on)
 
     def _on(self, ch, data):
         m = operator_command_t.decode(data)
-        self.got.append(m)
+        if m.command in ("take", "release", "heartbeat"):
+            self.leases.append(m)
+        else:
+            self.got.append(m)
         ok = m.command != "walk"
-        a = CommandAck(m.request_id, ok, "" if ok else "walk refused in FAULT (fall); send clear first")
+        a = CommandAck(m.request_id, ok, "" if ok else "walk refused in FAULT (fall); send clear first",
+                       m.lease_id)
         self.lc.publish(channels.OPERATOR_ACK, codec.ack_to_lcm(a).encode())
 
 
@@ -56,12 +60,26 @@ def test_cmd_accepted_refused_and_no_ack_exit_codes(capsys):
     silent = lcm.LCM("memq://")
     assert cmd_main(["--timeout", "0.05", "--retries", "1", "stop"], lc=silent) == 3
     assert "no answer" in capsys.readouterr().err
+    # each command took a lease of its own, sent under it, and gave it back
+    takes = [m for m in r.leases if m.command == "take"]
+    assert len(takes) == 3 and all(m.lease_id > 0 for m in takes)
+    assert [m.lease_id for m in r.got] == [m.lease_id for m in takes]
+    assert [m.command for m in r.leases].count("release") == 3
+
+
+def test_cmd_estop_needs_no_lease_and_uses_a_given_one(capsys):
+    lc = lcm.LCM("memq://")
+    r = Responder(lc)
+    assert cmd_main(["estop"], lc=lc) == 0
+    assert r.leases == [] and r.got[-1].command == "estop"
+    assert cmd_main(["--lease", "77", "stand"], lc=lc) == 0
+    assert r.leases == [] and r.got[-1].lease_id == 77
 
 
 @pytest.mark.parametrize("argv,words", [
     (["push", "--impulse", "500", "--direction", "left"], "impulse_ns=500.0: must be in (0, 200] N*s"),
     (["walk", "--step-length", "0.9"], "step_length=0.9: must be in [-0.35, 0.35] m"),
-    (["walk", "--steps", "-1"], "steps=-1: must be in [0, 1000]"),
+    (["walk", "--steps", "-1"], "--steps = -1 is outside [0, 1000]"),
     (["push", "--impulse", "10", "--direction", "left", "--duration", "0"], "duration_s=0.0"),
 ])
 def test_cmd_checks_arguments_before_sending(capsys, argv, words):

@@ -159,13 +159,38 @@ def test_garbage_on_the_command_channel_is_counted(lc):
 def test_a_resent_request_is_acked_again_but_returned_once(lc):
     rx = CommandReceiver(lc)
     acks = MessageCollector(lc, channels.OPERATOR_ACK)
-    cmd = OperatorCommand(K.ESTOP, request_id=7)
+    cmd = OperatorCommand(K.STAND, request_id=7, lease_id=5)
     _send(lc, cmd)
     _send(lc, cmd)
-    assert [c.command for c in rx.poll()] == [K.ESTOP]
+    assert [c.command for c in rx.poll()] == [K.STAND]
     acks.drain()
     assert [(a.request_id, a.accepted) for a in acks.messages] == [(7, True), (7, True)]
     assert rx.stats.duplicates == 1
+
+
+def test_a_reused_id_with_other_content_is_refused_and_estop_always_passes(lc):
+    """A console restarted and reused its ids: STAND then ESTOP with the same id.
+    The STAND is taken, the ESTOP is acted on too (never merged into the STAND's
+    ack); a WALK reusing the id is refused with the reason."""
+    rx = CommandReceiver(lc)
+    acks = MessageCollector(lc, channels.OPERATOR_ACK)
+    _send(lc, OperatorCommand(K.STAND, request_id=7, lease_id=5))
+    _send(lc, OperatorCommand(K.ESTOP, request_id=7, lease_id=5))
+    _send(lc, OperatorCommand(K.ESTOP, request_id=7))
+    _send(lc, OperatorCommand(K.WALK, request_id=7, lease_id=5, step_length=0.1))
+    assert [c.command for c in rx.poll()] == [K.STAND, K.ESTOP, K.ESTOP]
+    acks.drain()
+    assert [(a.request_id, a.accepted) for a in acks.messages[:3]] == [(7, True)] * 3
+    last = acks.messages[3]
+    assert not last.accepted and "already used for a different command" in last.reason
+    assert rx.stats.reused_ids == 1
+
+
+def test_the_same_request_id_under_another_lease_is_another_command(lc):
+    rx = CommandReceiver(lc)
+    _send(lc, OperatorCommand(K.STAND, request_id=7, lease_id=5))
+    _send(lc, OperatorCommand(K.STAND, request_id=7, lease_id=6))
+    assert [c.lease_id for c in rx.poll()] == [5, 6]
 
 
 def test_manual_ack_lets_the_state_machine_refuse(lc):
@@ -178,6 +203,11 @@ def test_manual_ack_lets_the_state_machine_refuse(lc):
     rx.ack(cmd, False, "state fault: clear first")
     acks.drain()
     assert acks.messages == [CommandAck(3, False, "state fault: clear first")]
+    # the decision is the first answer: a resend of the same command gets it again
+    _send(lc, OperatorCommand(K.WALK, request_id=3, step_length=0.1))
+    assert rx.poll() == []
+    acks.drain()
+    assert acks.messages[-1] == CommandAck(3, False, "state fault: clear first")
 
 
 def test_sim_receiver(lc):
@@ -195,7 +225,7 @@ def test_client_gets_the_ack_in_one_thread_on_memq(lc):
     rx = CommandReceiver(lc)
     client = CommandClient(lc, first_request_id=1000)
     ack = client.send(OperatorCommand(K.WALK, steps=4, step_length=0.2), timeout_s=2.0)
-    assert ack == CommandAck(1000, True, "")
+    assert ack == CommandAck(1000, True, "", 0)
     assert [c.request_id for c in rx.poll()] == [1000]
     # the next request gets the next id
     ack2 = client.send(OperatorCommand(K.PUSH, push=PushParams(30.0, "left", 0.1)))

@@ -10,11 +10,11 @@ import struct
 class command_ack_t(object):
     """ Reply to an operator_command_t or sim_command_t (same request_id). """
 
-    __slots__ = ["utime", "seq", "request_id", "accepted", "reason"]
+    __slots__ = ["utime", "seq", "lease_id", "request_id", "accepted", "reason"]
 
-    __typenames__ = ["int64_t", "int64_t", "int64_t", "boolean", "string"]
+    __typenames__ = ["int64_t", "int64_t", "int64_t", "int64_t", "boolean", "string"]
 
-    __dimensions__ = [None, None, None, None, None]
+    __dimensions__ = [None, None, None, None, None, None]
 
     def __init__(self):
         self.utime = 0
@@ -25,9 +25,15 @@ class command_ack_t(object):
         LCM Type: int64_t
         """
 
-        self.request_id = 0
+        self.lease_id = 0
         """
         message counter of the sender
+        LCM Type: int64_t
+        """
+
+        self.request_id = 0
+        """
+        the command's lease_id (0 for sim commands)
         LCM Type: int64_t
         """
 
@@ -43,7 +49,7 @@ class command_ack_t(object):
         return buf.getvalue()
 
     def _encode_one(self, buf):
-        buf.write(struct.pack(">qqqb", self.utime, self.seq, self.request_id, self.accepted))
+        buf.write(struct.pack(">qqqqb", self.utime, self.seq, self.lease_id, self.request_id, self.accepted))
         __reason_encoded = self.reason.encode('utf-8')
         buf.write(struct.pack('>I', len(__reason_encoded)+1))
         buf.write(__reason_encoded)
@@ -62,7 +68,7 @@ class command_ack_t(object):
     @staticmethod
     def _decode_one(buf):
         self = command_ack_t()
-        self.utime, self.seq, self.request_id = struct.unpack(">qqq", buf.read(24))
+        self.utime, self.seq, self.lease_id, self.request_id = struct.unpack(">qqqq", buf.read(32))
         self.accepted = bool(struct.unpack('b', buf.read(1))[0])
         __reason_len = struct.unpack('>I', buf.read(4))[0]
         self.reason = buf.read(__reason_len)[:-1].decode('utf-8', 'replace')
@@ -71,7 +77,7 @@ class command_ack_t(object):
     @staticmethod
     def _get_hash_recursive(parents):
         if command_ack_t in parents: return 0
-        tmphash = (0x141c0e1330d0f9f3) & 0xffffffffffffffff
+        tmphash = (0x3c98e37b8bdec0e5) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

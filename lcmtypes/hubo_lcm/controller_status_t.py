@@ -10,11 +10,11 @@ import struct
 class controller_status_t(object):
     """ Low-rate (about 10 Hz) health report of the controller process. """
 
-    __slots__ = ["utime", "seq", "t", "tick", "state_code", "state", "fault_reason", "n_devices", "device_names", "age_ticks", "missed", "error_frames", "ticks", "compute_us_p50", "compute_us_p99", "compute_us_max", "lateness_us_p99", "lateness_us_max", "overruns", "telemetry_drops"]
+    __slots__ = ["utime", "seq", "t", "tick", "state_code", "state", "fault_reason", "n_devices", "device_names", "age_ticks", "missed", "error_frames", "conflicts", "frames_malformed", "lease_id", "lease_operator", "lease_age_s", "commands_refused", "auth_failures", "ticks", "compute_us_p50", "compute_us_p99", "compute_us_max", "lateness_us_p99", "lateness_us_max", "overruns", "telemetry_drops"]
 
-    __typenames__ = ["int64_t", "int64_t", "double", "int64_t", "int8_t", "string", "string", "int32_t", "string", "int32_t", "int32_t", "int32_t", "int64_t", "double", "double", "double", "double", "double", "int64_t", "int64_t"]
+    __typenames__ = ["int64_t", "int64_t", "double", "int64_t", "int8_t", "string", "string", "int32_t", "string", "int32_t", "int32_t", "int32_t", "int32_t", "int64_t", "int64_t", "string", "double", "int64_t", "int64_t", "int64_t", "double", "double", "double", "double", "double", "int64_t", "int64_t"]
 
-    __dimensions__ = [None, None, None, None, None, None, None, None, ["n_devices"], ["n_devices"], ["n_devices"], ["n_devices"], None, None, None, None, None, None, None, None]
+    __dimensions__ = [None, None, None, None, None, None, None, None, ["n_devices"], ["n_devices"], ["n_devices"], ["n_devices"], ["n_devices"], None, None, None, None, None, None, None, None, None, None, None, None, None, None]
 
     STATE_UNKNOWN = -1
     """
@@ -87,9 +87,48 @@ class controller_status_t(object):
         LCM Type: int32_t[n_devices]
         """
 
-        self.ticks = 0
+        self.conflicts = []
         """
         cumulative CAN error frames seen
+        LCM Type: int32_t[n_devices]
+        """
+
+        self.frames_malformed = 0
+        """
+        frames of a second sender on the device's ids
+        CAN transport boundary: frames dropped as malformed, all buses
+        LCM Type: int64_t
+        """
+
+        self.lease_id = 0
+        """
+        operator lease and commands
+        LCM Type: int64_t
+        """
+
+        self.lease_operator = ""
+        """
+        0 = no operator holds the lease
+        LCM Type: string
+        """
+
+        self.lease_age_s = 0.0
+        """
+        operator_name of the holder
+        LCM Type: double
+        """
+
+        self.commands_refused = 0
+        """
+        since the holder's last heartbeat
+        LCM Type: int64_t
+        """
+
+        self.auth_failures = 0
+        """ LCM Type: int64_t """
+        self.ticks = 0
+        """
+        commands with a missing or wrong HMAC tag
         loop statistics since start (or since the last reset)
         LCM Type: int64_t
         """
@@ -134,7 +173,13 @@ class controller_status_t(object):
         buf.write(struct.pack('>%di' % self.n_devices, *self.age_ticks[:self.n_devices]))
         buf.write(struct.pack('>%di' % self.n_devices, *self.missed[:self.n_devices]))
         buf.write(struct.pack('>%di' % self.n_devices, *self.error_frames[:self.n_devices]))
-        buf.write(struct.pack(">qdddddqq", self.ticks, self.compute_us_p50, self.compute_us_p99, self.compute_us_max, self.lateness_us_p99, self.lateness_us_max, self.overruns, self.telemetry_drops))
+        buf.write(struct.pack('>%di' % self.n_devices, *self.conflicts[:self.n_devices]))
+        buf.write(struct.pack(">qq", self.frames_malformed, self.lease_id))
+        __lease_operator_encoded = self.lease_operator.encode('utf-8')
+        buf.write(struct.pack('>I', len(__lease_operator_encoded)+1))
+        buf.write(__lease_operator_encoded)
+        buf.write(b"\0")
+        buf.write(struct.pack(">dqqqdddddqq", self.lease_age_s, self.commands_refused, self.auth_failures, self.ticks, self.compute_us_p50, self.compute_us_p99, self.compute_us_max, self.lateness_us_p99, self.lateness_us_max, self.overruns, self.telemetry_drops))
 
     @staticmethod
     def decode(data: bytes):
@@ -162,13 +207,17 @@ class controller_status_t(object):
         self.age_ticks = struct.unpack('>%di' % self.n_devices, buf.read(self.n_devices * 4))
         self.missed = struct.unpack('>%di' % self.n_devices, buf.read(self.n_devices * 4))
         self.error_frames = struct.unpack('>%di' % self.n_devices, buf.read(self.n_devices * 4))
-        self.ticks, self.compute_us_p50, self.compute_us_p99, self.compute_us_max, self.lateness_us_p99, self.lateness_us_max, self.overruns, self.telemetry_drops = struct.unpack(">qdddddqq", buf.read(64))
+        self.conflicts = struct.unpack('>%di' % self.n_devices, buf.read(self.n_devices * 4))
+        self.frames_malformed, self.lease_id = struct.unpack(">qq", buf.read(16))
+        __lease_operator_len = struct.unpack('>I', buf.read(4))[0]
+        self.lease_operator = buf.read(__lease_operator_len)[:-1].decode('utf-8', 'replace')
+        self.lease_age_s, self.commands_refused, self.auth_failures, self.ticks, self.compute_us_p50, self.compute_us_p99, self.compute_us_max, self.lateness_us_p99, self.lateness_us_max, self.overruns, self.telemetry_drops = struct.unpack(">dqqqdddddqq", buf.read(88))
         return self
 
     @staticmethod
     def _get_hash_recursive(parents):
         if controller_status_t in parents: return 0
-        tmphash = (0xfa7ae43cea713dd8) & 0xffffffffffffffff
+        tmphash = (0x199602caf15e7215) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

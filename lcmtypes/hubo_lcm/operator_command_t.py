@@ -10,16 +10,20 @@ import struct
 class operator_command_t(object):
     """
     Operator console -> controller. Answered by a command_ack_t with the same
-    request_id on the ack channel.
+    lease_id and request_id on the ack channel (a heartbeat only when refused).
     command: "stand" | "walk" | "stop" | "estop" | "clear" | "push"
+    | "take" | "release" | "heartbeat"   (the operator lease)
     Zero for step_width / step_time means "use the configured value".
+    Every command but estop needs the lease named by lease_id (taken with "take",
+    renewed by "heartbeat"); request_id increases within a lease. An estop is acted on
+    whatever its lease, id or authentication.
     """
 
-    __slots__ = ["utime", "seq", "request_id", "command", "steps", "step_length", "step_width", "step_time", "impulse_ns", "push_direction", "push_duration_s"]
+    __slots__ = ["utime", "seq", "request_id", "command", "steps", "step_length", "step_width", "step_time", "impulse_ns", "push_direction", "push_duration_s", "lease_id", "operator_name", "auth_len", "auth"]
 
-    __typenames__ = ["int64_t", "int64_t", "int64_t", "string", "int32_t", "double", "double", "double", "double", "string", "double"]
+    __typenames__ = ["int64_t", "int64_t", "int64_t", "string", "int32_t", "double", "double", "double", "double", "string", "double", "int64_t", "string", "int32_t", "byte"]
 
-    __dimensions__ = [None, None, None, None, None, None, None, None, None, None, None]
+    __dimensions__ = [None, None, None, None, None, None, None, None, None, None, None, None, None, None, ["auth_len"]]
 
     def __init__(self):
         self.utime = 0
@@ -85,6 +89,33 @@ class operator_command_t(object):
         LCM Type: double
         """
 
+        self.lease_id = 0
+        """
+        s, (0, 1]
+        the operator lease
+        LCM Type: int64_t
+        """
+
+        self.operator_name = ""
+        """
+        chosen by the operator when it takes the lease; 0 = none
+        LCM Type: string
+        """
+
+        self.auth_len = 0
+        """
+        who (user@host), shown in the controller's status
+        optional authentication: HMAC-SHA256 (key shared with the controller) over this
+        message encoded with auth_len = 0
+        LCM Type: int32_t
+        """
+
+        self.auth = b""
+        """
+        0 or 32
+        LCM Type: byte[auth_len]
+        """
+
 
     def encode(self):
         buf = BytesIO()
@@ -103,7 +134,13 @@ class operator_command_t(object):
         buf.write(struct.pack('>I', len(__push_direction_encoded)+1))
         buf.write(__push_direction_encoded)
         buf.write(b"\0")
-        buf.write(struct.pack(">d", self.push_duration_s))
+        buf.write(struct.pack(">dq", self.push_duration_s, self.lease_id))
+        __operator_name_encoded = self.operator_name.encode('utf-8')
+        buf.write(struct.pack('>I', len(__operator_name_encoded)+1))
+        buf.write(__operator_name_encoded)
+        buf.write(b"\0")
+        buf.write(struct.pack(">i", self.auth_len))
+        buf.write(bytearray(self.auth[:self.auth_len]))
 
     @staticmethod
     def decode(data: bytes):
@@ -124,13 +161,17 @@ class operator_command_t(object):
         self.steps, self.step_length, self.step_width, self.step_time, self.impulse_ns = struct.unpack(">idddd", buf.read(36))
         __push_direction_len = struct.unpack('>I', buf.read(4))[0]
         self.push_direction = buf.read(__push_direction_len)[:-1].decode('utf-8', 'replace')
-        self.push_duration_s = struct.unpack(">d", buf.read(8))[0]
+        self.push_duration_s, self.lease_id = struct.unpack(">dq", buf.read(16))
+        __operator_name_len = struct.unpack('>I', buf.read(4))[0]
+        self.operator_name = buf.read(__operator_name_len)[:-1].decode('utf-8', 'replace')
+        self.auth_len = struct.unpack(">i", buf.read(4))[0]
+        self.auth = buf.read(self.auth_len)
         return self
 
     @staticmethod
     def _get_hash_recursive(parents):
         if operator_command_t in parents: return 0
-        tmphash = (0x923224dff7ee3c89) & 0xffffffffffffffff
+        tmphash = (0x1e09556ad818b757) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

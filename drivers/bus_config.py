@@ -19,27 +19,27 @@ Example (``config/buses.toml``)::
     motors = ["l_hip_yaw", "l_hip_roll", "l_hip_pitch"]
 
 Node ids are not configured: they are the protocol's fixed node map (the DBC).
-Every error is a ``ConfigError`` naming the file, the field and its limit.
+Every error is a ``ConfigError`` (``hil.config``'s, the one class of every config
+file) naming the file, the field, the value and its limit; the limits and units of
+every number are in ``LIMITS``.
 """
 from __future__ import annotations
 
 import dataclasses
 import ipaddress
 import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+# hil.config is standard library only (checked by tests/test_config_limits.py): one
+# ConfigError class and one loader for every config file of the project
+from hil.config import ConfigError, build, read_toml
 from hil.control.types import JOINT_NAMES
 
 from . import protocol as p
 
 INTERFACES = ("socketcan", "virtual", "udp_multicast")
-
-
-class ConfigError(ValueError):
-    """Invalid configuration; the message names the field and its limit."""
 
 
 @dataclass(frozen=True)
@@ -139,16 +139,22 @@ class BusConfig:
 
 
 # ------------------------------------------------------------------ parsing
-def read_toml(path: str | Path) -> dict:
-    """A TOML file as a dict; ConfigError naming the file if missing or invalid."""
-    path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+# Every number of a bus config file: (lo, hi, unit). [[bus]] tables share the
+# ``bus.`` entries.
+LIMITS: dict[str, tuple] = {
+    "protocol.watchdog_ms": (1.0, 1000.0, "ms"),
+    "protocol.status_rate_hz": (0.1, 100.0, "Hz"),
+    "host.rx_deadline_ms": (0.05, 1000.0, "ms"),
+    "host.tx_timeout_ms": (0.0, 100.0, "ms"),
+    "host.mode_retry_ticks": (1, 100000, "ticks"),
+    "host.max_frames_per_tick": (16, 100000, "frames"),
+    "host.rx_spin_ms": (0.0, 1000.0, "ms"),
+    "bus.bitrate": (10_000, 1_000_000, "bit/s"),
+    "bus.data_bitrate": (10_000, 8_000_000, "bit/s"),
+    "bus.port": (1024, 65535, "(UDP port)"),
+    "bus.hop_limit": (0, 0, "hops (no CAN-over-UDP frame may leave the machine)"),
+}
+CHOICES = {"bus.interface": INTERFACES}
 
 
 def load_bus_config(path: str | Path) -> BusConfig:
@@ -158,94 +164,33 @@ def load_bus_config(path: str | Path) -> BusConfig:
 
 def parse_bus_config(data: dict[str, Any], source: str = "<dict>") -> BusConfig:
     """Build a validated ``BusConfig`` from a parsed TOML document."""
-    _no_unknown(data, {"protocol", "host", "bus", "complete"}, source, "")
-    proto = _section(data.get("protocol", {}), ProtocolSpec, source, "protocol")
-    host = _section(data.get("host", {}), HostSpec, source, "host")
+    extra = sorted(set(data) - {"protocol", "host", "bus", "complete"})
+    if extra:
+        raise ConfigError(f"{source}: {extra[0]}: unknown field "
+                          "(allowed: bus, complete, host, protocol)")
+    proto = build(ProtocolSpec, data.get("protocol", {}), LIMITS, source, "protocol.",
+                  defaults=True)
+    host = build(HostSpec, data.get("host", {}), LIMITS, source, "host.", defaults=True)
     raw_buses = data.get("bus")
     if not isinstance(raw_buses, list) or not raw_buses:
         raise ConfigError(f"{source}: [[bus]]: at least one bus is required")
-    buses = tuple(_bus(b, source, f"bus[{i}]") for i, b in enumerate(raw_buses))
+    buses = tuple(_bus(b, source, i) for i, b in enumerate(raw_buses))
     complete = data.get("complete", True)
     if not isinstance(complete, bool):
         raise ConfigError(f"{source}: complete = {complete!r}: must be true or false")
     return _validated(BusConfig(buses, proto, host, complete, source))
 
 
-_LIMITS: dict[str, tuple[float, float]] = {
-    "watchdog_ms": (1.0, 1000.0), "status_rate_hz": (0.1, 100.0),
-    "rx_deadline_ms": (0.05, 1000.0), "tx_timeout_ms": (0.0, 100.0),
-    "mode_retry_ticks": (1, 100000), "max_frames_per_tick": (16, 100000),
-    "rx_spin_ms": (0.0, 1000.0),
-    "bitrate": (10_000, 1_000_000), "data_bitrate": (10_000, 8_000_000),
-    "port": (1024, 65535),
-}
-
-
-def _no_unknown(d: dict, allowed: set[str], source: str, where: str) -> None:
-    extra = sorted(set(d) - allowed)
-    if extra:
-        prefix = f"{where}." if where else ""
-        raise ConfigError(f"{source}: {prefix}{extra[0]}: unknown field "
-                          f"(allowed: {', '.join(sorted(allowed))})")
-
-
-def _number(v: Any, source: str, name: str, integer: bool) -> float:
-    ok = isinstance(v, int) if integer else isinstance(v, (int, float))
-    if isinstance(v, bool) or not ok:
-        kind = "an integer" if integer else "a number"
-        raise ConfigError(f"{source}: {name} = {v!r}: must be {kind}")
-    key = name.rsplit(".", 1)[-1]
-    lo, hi = _LIMITS[key]
-    if not lo <= v <= hi:
-        raise ConfigError(f"{source}: {name} = {v!r}: must be in {lo:g}..{hi:g}")
-    return v
-
-
-def _section(d: Any, cls: type, source: str, where: str) -> Any:
+def _bus(d: Any, source: str, i: int) -> BusSpec:
     if not isinstance(d, dict):
-        raise ConfigError(f"{source}: [{where}] must be a table")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    _no_unknown(d, set(fields), source, where)
-    kwargs = {}
-    for name, value in d.items():
-        integer = fields[name].type in ("int", int)
-        kwargs[name] = _number(value, source, f"{where}.{name}", integer)
-    return cls(**kwargs)
-
-
-def _str_list(v: Any, source: str, name: str) -> tuple[str, ...]:
-    if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
-        raise ConfigError(f"{source}: {name} = {v!r}: must be a list of strings")
-    return tuple(v)
-
-
-def _bus(d: Any, source: str, where: str) -> BusSpec:
-    if not isinstance(d, dict):
-        raise ConfigError(f"{source}: {where} must be a table")
-    allowed = {f.name for f in dataclasses.fields(BusSpec)}
-    _no_unknown(d, allowed, source, where)
+        raise ConfigError(f"{source}: bus[{i}] must be a table")
+    name = d.get("name")
+    where = f"bus[{name}]" if isinstance(name, str) and name else f"bus[{i}]"
     for key in ("name", "interface", "channel"):
-        if not isinstance(d.get(key), str) or not d[key]:
-            raise ConfigError(f"{source}: {where}.{key}: required non-empty string")
-    where = f"bus[{d['name']}]"
-    kw: dict[str, Any] = {"name": d["name"], "interface": d["interface"],
-                          "channel": d["channel"]}
-    for key in ("bitrate", "port", "data_bitrate"):
-        if key in d:
-            kw[key] = int(_number(d[key], source, f"{where}.{key}", True))
-    if "hop_limit" in d:
-        if d["hop_limit"] != 0 or isinstance(d["hop_limit"], bool):
-            raise ConfigError(f"{source}: {where}.hop_limit = {d['hop_limit']!r}: must be 0 "
-                              "(no CAN-over-UDP traffic may leave the machine)")
-    for key in ("fd", "receive_own_messages"):
-        if key in d:
-            if not isinstance(d[key], bool):
-                raise ConfigError(f"{source}: {where}.{key} = {d[key]!r}: must be true/false")
-            kw[key] = d[key]
-    for key in ("motors", "ft", "imu"):
-        if key in d:
-            kw[key] = _str_list(d[key], source, f"{where}.{key}")
-    return BusSpec(**kw)
+        if key in d and (not isinstance(d[key], str) or not d[key]):
+            raise ConfigError(f"{source}: {where}.{key} = {d[key]!r}: must be a non-empty string")
+    return build(BusSpec, d, LIMITS, source, where + ".", key="bus.", choices=CHOICES,
+                 defaults=True)
 
 
 def _validated(cfg: BusConfig) -> BusConfig:

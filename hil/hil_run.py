@@ -315,7 +315,7 @@ def sim_config(url: str, clock: str, idle_timeout_s: float) -> dict:
     with open(CONFIG / "sim_can.toml", "rb") as fh:
         sim = tomllib.load(fh)
     sim["buses"] = str(CONFIG / "buses.toml")
-    sim["plant"] = {"factory": "sim_target.lcm_sim_bridge:bridged_robot_sim",
+    sim["plant"] = {"name": "bridged_robot_sim",
                     "args": {"url": url, "gt_rate_hz": 50.0, "gantry": True}}
     sim.setdefault("clock", {})["mode"] = clock
     sim.setdefault("run", {}).update({"idle_timeout_s": idle_timeout_s, "duration_s": 0.0, "max_steps": 0})

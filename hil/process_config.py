@@ -8,7 +8,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hil.config import ConfigError, build, read_toml
+from hil.config import (LCM_SCHEMES, ConfigError, build, check_lcm_url,  # noqa: F401
+                        existing_file, read_toml, url_ttl)
 from hil.control.params import ControllerParams
 from hil.safety import SafetySpec
 from hil.state_machine import StateMachineSpec
@@ -84,27 +85,52 @@ class ProcessConfig:
     operator: OperatorSpec = field(default_factory=OperatorSpec)
 
 
+def _fb_torque() -> tuple[float, float]:
+    from drivers.protocol import MOTOR_FB
+    f = next(f for f in MOTOR_FB.fields if f.name == "torque")
+    return f.scale, f.maximum
+
+
+FB_TAU_STEP, FB_TAU_MAX = _fb_torque()    # N*m: the feedback frame's measured torque
+
+# Every number of controller_process*.toml: (lo, hi, unit).
 LIMITS = {
-    "loop.rate_hz": (50.0, 2000.0), "loop.rx_deadline_ms": (0.0, 1000.0),
-    "loop.realtime_rx_deadline_ms": (0.0, 1000.0),
-    "loop.duration_s": (0.0, 1e7),
-    "realtime.fifo_priority": (0, 99), "realtime.cpu": (-1, 4095),
-    "realtime.helper_cpu": (-1, 4095),
-    "realtime.timerslack_ns": (1, 10_000_000), "realtime.switch_interval_us": (10.0, 100_000.0),
-    "realtime.gc_slack_us": (0.0, 100_000.0), "realtime.gc_every_ticks": (1, 10_000_000),
-    "realtime.spin_us": (0.0, 5000.0), "realtime.rx_spin_us": (0.0, 100_000.0),
-    "realtime.cpu_latency_us": (-1, 100_000),
-    "state_machine.stop_cycles": (1, 10000), "state_machine.init_timeout_s": (0.01, 600.0),
-    "state_machine.init_fresh_ticks": (1, 10000), "state_machine.clear_grace_ticks": (0, 10000),
-    "state_machine.shutdown_timeout_s": (0.0, 60.0),
-    "safety.stale_ticks": (1, 10000), "safety.joint_margin_rad": (0.0, 1.0),
-    "safety.torque_limit_nm": (0.1, 10000.0), "safety.torque_saturation_ticks": (1, 10_000_000),
-    "safety.max_tilt_rad": (0.05, 3.1416), "safety.cp_fall_factor": (1.0, 20.0),
-    "lcm.telemetry_rate_hz": (0.1, 2000.0), "lcm.status_rate_hz": (0.1, 100.0),
-    "lcm.queue_size": (1, 1_000_000), "lcm.max_commands_per_tick": (1, 10000),
-    "lcm.sim_ack_timeout_s": (0.01, 60.0), "lcm.max_ttl": (0, 255),
-    "operator.lease_timeout_s": (0.05, 60.0),
+    "loop.rate_hz": (50.0, 2000.0, "Hz"),
+    "loop.rx_deadline_ms": (0.0, 1000.0, "ms"),
+    "loop.realtime_rx_deadline_ms": (0.0, 1000.0, "ms"),
+    "loop.duration_s": (0.0, 1e7, "s"),
+    "realtime.fifo_priority": (0, 99, "(SCHED_FIFO priority)"),
+    "realtime.cpu": (-1, 4095, "(CPU number)"),
+    "realtime.helper_cpu": (-1, 4095, "(CPU number)"),
+    "realtime.timerslack_ns": (1, 10_000_000, "ns"),
+    "realtime.switch_interval_us": (10.0, 100_000.0, "us"),
+    "realtime.gc_slack_us": (0.0, 100_000.0, "us"),
+    "realtime.gc_every_ticks": (1, 10_000_000, "ticks"),
+    "realtime.spin_us": (0.0, 5000.0, "us"),
+    "realtime.rx_spin_us": (0.0, 100_000.0, "us"),
+    "realtime.cpu_latency_us": (-1, 100_000, "us"),
+    "state_machine.stop_cycles": (1, 10000, "ticks"),
+    "state_machine.init_timeout_s": (0.01, 600.0, "s"),
+    "state_machine.init_fresh_ticks": (1, 10000, "ticks"),
+    "state_machine.clear_grace_ticks": (0, 10000, "ticks"),
+    "state_machine.shutdown_timeout_s": (0.0, 60.0, "s"),
+    "safety.stale_ticks": (1, 10000, "ticks"),
+    "safety.joint_margin_rad": (0.0, 1.0, "rad"),
+    # a measured torque is at most what the feedback frame carries: a limit above it
+    # could never be reached, one of 0 would fault at once
+    "safety.torque_limit_nm": (FB_TAU_STEP, FB_TAU_MAX, "N*m"),
+    "safety.torque_saturation_ticks": (1, 10_000_000, "ticks"),
+    "safety.max_tilt_rad": (0.05, 3.1416, "rad"),
+    "safety.cp_fall_factor": (1.0, 20.0, "x d_inf"),
+    "lcm.telemetry_rate_hz": (0.1, 2000.0, "Hz"),
+    "lcm.status_rate_hz": (0.1, 100.0, "Hz"),
+    "lcm.queue_size": (1, 1_000_000, "messages"),
+    "lcm.max_commands_per_tick": (1, 10000, "messages"),
+    "lcm.sim_ack_timeout_s": (0.01, 60.0, "s"),
+    "lcm.max_ttl": (0, 255, "hops"),
+    "operator.lease_timeout_s": (0.05, 60.0, "s"),
 }
+CHOICES = {"loop.clock": CLOCKS, "operator.on_lease_loss": LEASE_LOSS_ACTIONS}
 
 
 @dataclass(frozen=True)
@@ -119,33 +145,31 @@ def load_process_config(path: str | Path, *, clock: str | None = None,
                         buses: str | None = None) -> LoadedConfig:
     """Load and validate the process config, the core's parameters and the bus
     config it names. ``ConfigError`` names the file, the field and its limit."""
-    from drivers.bus_config import ConfigError as BusConfigError
     from drivers.bus_config import load_bus_config
     from hil.controller_config import load_controller_params
     path = Path(path)
     src = str(path)
     data = read_toml(path)
-    cfg: ProcessConfig = build(ProcessConfig, data, LIMITS, src)
+    cfg: ProcessConfig = build(ProcessConfig, data, LIMITS, src, choices=CHOICES)
     if clock is not None:
+        if clock not in CLOCKS:
+            raise ConfigError(f"clock = {clock!r} must be one of {' | '.join(CLOCKS)}")
         cfg = dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, clock=clock))
-    if cfg.loop.clock not in CLOCKS:
-        raise ConfigError(f"{src}: loop.clock = {cfg.loop.clock!r} must be one of "
-                          f"{' | '.join(CLOCKS)}")
-    if cfg.operator.on_lease_loss not in LEASE_LOSS_ACTIONS:
-        raise ConfigError(f"{src}: operator.on_lease_loss = {cfg.operator.on_lease_loss!r} must be "
-                          f"one of {' | '.join(LEASE_LOSS_ACTIONS)}")
     if len(cfg.safety.torque_limit_nm) != 12:
         raise ConfigError(f"{src}: safety.torque_limit_nm must have 12 values (JOINT_NAMES "
                           f"order), got {len(cfg.safety.torque_limit_nm)}")
+    if cfg.lcm.url:
+        check_lcm_url(cfg.lcm.url, cfg.lcm.max_ttl, f"{src}: lcm.url")
     base = path.parent
-    params = load_controller_params(str(_rel(base, cfg.controller)))
+    params = load_controller_params(str(existing_file(_rel(base, cfg.controller),
+                                                      f"{src}: controller")))
     if abs(params.rate_hz - cfg.loop.rate_hz) > 1e-9:
         raise ConfigError(f"{src}: loop.rate_hz = {cfg.loop.rate_hz:g} differs from rate_hz = "
                           f"{params.rate_hz:g} of {cfg.controller} (the core's dt)")
-    try:
-        bus_cfg = load_bus_config(buses if buses is not None else _rel(base, cfg.buses))
-    except BusConfigError as e:
-        raise ConfigError(str(e)) from None
+    _check_ankle_torques(params, cfg.safety, src)
+    bus_path = buses if buses is not None else existing_file(_rel(base, cfg.buses),
+                                                            f"{src}: buses")
+    bus_cfg = load_bus_config(bus_path)
     if cfg.lcm.hmac_key_file:
         key = _rel(base, cfg.lcm.hmac_key_file)
         read_hmac_key(key, f"{src}: lcm.hmac_key_file")
@@ -169,39 +193,18 @@ def read_hmac_key(path: str | Path, what: str) -> bytes:
     return key
 
 
-def url_ttl(url: str) -> int:
-    """The multicast ttl an LCM URL asks for (udpm's default is 0); other providers
-    (memq://, file://) send nothing over the network: 0."""
-    from urllib.parse import parse_qs, urlsplit
-    parts = urlsplit(url)
-    if parts.scheme != "udpm":
-        return 0
-    vals = parse_qs(parts.query).get("ttl", ["0"])
-    try:
-        return int(vals[-1])
-    except ValueError:
-        raise ConfigError(f"LCM URL {url!r}: ttl = {vals[-1]!r} is not an integer") from None
-
-
-LCM_SCHEMES = ("udpm", "memq", "file", "tcpq", "mpudpm")
-
-
-def check_lcm_url(url: str, max_ttl: int, what: str = "lcm.url") -> str:
-    """``url`` if its scheme is an LCM provider and its ttl is at most ``max_ttl``;
-    otherwise ConfigError naming ``what``, the ttl and the limit."""
-    from urllib.parse import urlsplit
-    scheme = urlsplit(url).scheme
-    if scheme not in LCM_SCHEMES:
-        raise ConfigError(f"{what} = {url!r}: not an LCM URL (scheme one of "
-                          f"{', '.join(LCM_SCHEMES)})")
-    ttl = url_ttl(url)
-    if not 0 <= ttl <= 255:
-        raise ConfigError(f"{what} = {url!r}: ttl = {ttl} is outside [0, 255]")
-    if ttl > max_ttl:
-        raise ConfigError(f"{what} = {url!r}: ttl = {ttl} is above lcm.max_ttl = {max_ttl} "
-                          "(the messages would leave this host; raise lcm.max_ttl in the "
-                          "config only for a robot on a LAN)")
-    return url
+def _check_ankle_torques(params: ControllerParams, safety: SafetySpec, src: str) -> None:
+    """The core's ankle torque clamp may not exceed the safety's limit of that joint:
+    the core would command torques the safety counts as saturation (and FAULTs on)."""
+    from hil.control.types import JOINT_NAMES
+    for joint, clamp, field_name in (("ankle_pitch", params.servo.ankle_pitch_limit, "ankle_pitch_limit"),
+                                     ("ankle_roll", params.servo.ankle_roll_limit, "ankle_roll_limit")):
+        for side in ("l", "r"):
+            lim = safety.torque_limit_nm[JOINT_NAMES.index(f"{side}_{joint}")]
+            if clamp > lim:
+                raise ConfigError(f"{src}: servo.{field_name} = {clamp:g} N*m of the controller "
+                                  f"config is above safety.torque_limit_nm[{side}_{joint}] = "
+                                  f"{lim:g} N*m")
 
 
 def _rel(base: Path, p: str) -> Path:

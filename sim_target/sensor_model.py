@@ -6,6 +6,8 @@ joint encoders quantised, velocities/torques noisy, F/T and IMU Gaussian noise.
 """
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,10 +26,20 @@ class NoiseParams:
     imu_gyro: float = 0.005       # rad/s
     imu_accel: float = 0.05       # m/s^2
 
+    def __post_init__(self) -> None:
+        # a NaN or negative standard deviation makes every sample NaN (or numpy raises
+        # at the first one): refuse it where the figures are made
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"NoiseParams.{f.name} must be a finite number >= 0, got {v!r}")
+        if self.encoder_resolution <= 0:
+            raise ValueError(f"NoiseParams.encoder_resolution must be > 0, got {self.encoder_resolution!r}")
+
 
 class SensorModel:
     def __init__(self, params: NoiseParams, scale: float, seed: int):
-        if not (scale >= 0 and np.isfinite(scale)):
+        if isinstance(scale, bool) or not (scale >= 0 and np.isfinite(scale)):
             raise ValueError(f"noise scale must be a finite number >= 0, got {scale}")
         self.p, self.scale = params, float(scale)
         self.rng = np.random.default_rng(seed)

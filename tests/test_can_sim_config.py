@@ -15,6 +15,7 @@ from drivers.bus_config import ConfigError, load_bus_config
 from drivers.robot_bus import RobotBus
 from hil.control.types import JointCommands, JointMode
 from sim_target import hil_sim
+from tests.test_can_fakeplant import FakePlant
 
 ROOT = Path(__file__).resolve().parents[1]
 SIM = ROOT / "config" / "sim_can.toml"
@@ -28,7 +29,7 @@ def raw() -> dict:
 def test_shipped_sim_config_loads():
     cfg = hil_sim.load_sim_config(SIM)
     assert cfg.emulator.clock == "lockstep" and cfg.emulator.control_rate_hz == 500
-    assert cfg.plant_factory == "sim_target.robot_sim:RobotSim"
+    assert cfg.plant == "robot_sim" and cfg.plant_args == {}
     assert cfg.buses.buses[0].interface == "udp_multicast"
     assert cfg.emulator.latency.ft_ticks == 1
     assert cfg.emulator.faults.drop_fraction == 0.0
@@ -42,15 +43,55 @@ def _bad(mutate, match):
 
 
 def test_sim_config_errors_name_field_and_limit():
-    _bad(lambda d: d["clock"].update(mode="fast"), r"clock\.mode = 'fast': must be lockstep")
-    _bad(lambda d: d["clock"].update(control_rate_hz=0), r"clock\.control_rate_hz = 0: must be in 1\.\.10000")
-    _bad(lambda d: d["faults"].update(drop_fraction=1.5), r"faults\.drop_fraction = 1\.5: must be in 0\.\.1")
-    _bad(lambda d: d["latency"].update(ft_ticks=100), r"latency\.ft_ticks = 100: must be in 0\.\.60")
-    _bad(lambda d: d["noise"].update(force_n=-1.0), r"noise\.force_n = -1\.0: must be >= 0")
-    _bad(lambda d: d["noise"].update(colour=1), r"noise\.colour: unknown field")
-    _bad(lambda d: d["faults"].update(delay=[{"device": "imu"}]), r"faults\.delay\[0\]\.ticks: required")
-    _bad(lambda d: d["plant"].update(factory="nocolon"), r"plant\.factory = 'nocolon'")
+    _bad(lambda d: d["clock"].update(mode="fast"),
+         r"sim_can\.toml: clock\.mode = 'fast' must be one of lockstep \| realtime")
+    _bad(lambda d: d["clock"].update(control_rate_hz=0),
+         r"clock\.control_rate_hz = 0\.0 is outside \[1\.0, 10000\.0\] Hz")
+    _bad(lambda d: d["faults"].update(drop_fraction=1.5),
+         r"faults\.drop_fraction = 1\.5 is outside \[0\.0, 1\.0\]")
+    _bad(lambda d: d["latency"].update(ft_ticks=100), r"latency\.ft_ticks = 100 is outside \[0, 60\] ticks")
+    _bad(lambda d: d["noise"].update(force_n=-1.0), r"noise\.force_n = -1\.0 is outside \[0\.0, 500\.0\] N")
+    _bad(lambda d: d["noise"].update(q_rad=float("nan")), r"noise\.q_rad must be a finite number, got nan")
+    _bad(lambda d: d["noise"].update(gyro_rad_s=float("inf")), r"noise\.gyro_rad_s must be a finite number")
+    _bad(lambda d: d["noise"].update(colour=1), r"unknown field\(s\) noise\.colour")
+    _bad(lambda d: d["faults"].update(delay=[{"device": "imu"}]), r"missing field faults\.delay\[0\]\.ticks")
+    _bad(lambda d: d["faults"].update(silence=[{"device": "r_elbow"}]),
+         r"faults\.silence\[0\]\.device = 'r_elbow' must be one of")
+    _bad(lambda d: d["faults"].update(saturate=[{"device": "r_knee"}]),
+         r"faults\.saturate\[0\]\.device = 'r_knee' must be one of ft_left, ft_right, imu")
+    _bad(lambda d: d["faults"].update(error_frames=[{"bus": "ft", "kind": "fire"}]),
+         r"faults\.error_frames\[0\]\.kind = 'fire' must be one of")
+    _bad(lambda d: d["faults"].update(error_frames=[{"bus": "nope", "kind": "bus_off"}]),
+         r"faults\.error_frames\[0\]\.bus = 'nope' must be one of")
     _bad(lambda d: d.update(buses="missing.toml"), r"missing\.toml: file not found")
+
+
+@pytest.mark.parametrize("plant, match", [
+    ({"factory": "os:system", "args": {"command": "touch /tmp/pwned"}},
+     r"plant\.factory = 'os:system': not one of the project's plants"),
+    ({"factory": "nocolon"}, r"plant\.factory = 'nocolon': not one of the project's plants"),
+    ({"name": "os:system"}, r"plant\.name = 'os:system' must be one of robot_sim \| bridged_robot_sim"),
+    ({"name": "robot_sim", "args": {"model_path": "/etc/passwd"}},
+     r"unknown field\(s\) plant\.args\.model_path"),
+    ({"name": "robot_sim", "args": {"payload_kg": 100.0}},
+     r"plant\.args\.payload_kg = 100\.0 is outside \[0\.0, 40\.0\] kg"),
+    ({"name": "robot_sim", "args": {"url": "udpm://239.255.76.67:7667?ttl=0"}},
+     r"unknown field\(s\) plant\.args\.url"),
+    ({"name": "bridged_robot_sim", "args": {"url": "udpm://239.255.76.67:7667?ttl=16"}},
+     r"plant\.args\.url = .*ttl = 16 is above lcm\.max_ttl = 0"),
+    ({"name": "bridged_robot_sim", "args": {"gantry": 1}}, r"plant\.args\.gantry must be true or false"),
+])
+def test_plant_is_one_of_the_projects_plants_with_checked_arguments(plant, match):
+    _bad(lambda d: d.update(plant=plant), match)
+
+
+def test_old_factory_form_names_a_project_plant():
+    d = raw()
+    d["plant"] = {"factory": "sim_target.lcm_sim_bridge:bridged_robot_sim",
+                  "args": {"url": "udpm://239.255.76.67:7667?ttl=0", "gantry": True}}
+    cfg = hil_sim.parse_sim_config(d, SIM.parent)
+    assert cfg.plant == "bridged_robot_sim"
+    assert cfg.plant_args == {"url": "udpm://239.255.76.67:7667?ttl=0", "gantry": True}
 
 
 def test_fault_tables_parse():
@@ -70,20 +111,21 @@ def test_main_reports_bad_config(tmp_path, capsys):
     bad.write_text('buses = "nope.toml"\n')
     assert hil_sim.main(["--config", str(bad)]) == 2
     assert "nope.toml: file not found" in capsys.readouterr().err
-    assert hil_sim.main(["--config", str(SIM), "--plant", "no_such_module:X"]) == 2
-    assert "cannot import no_such_module" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        hil_sim.main(["--config", str(SIM), "--plant", "os:system"])
+    assert e.value.code == 2
+    assert "--plant: invalid choice: 'os:system'" in capsys.readouterr().err
 
 
 def test_run_serves_lockstep_in_a_thread_until_max_steps():
     buses = load_bus_config(ROOT / "config/buses.toml").as_virtual(f"sim-{uuid.uuid4().hex}")
     cfg = hil_sim.parse_sim_config(raw(), SIM.parent, buses=buses)
-    cfg = dataclasses.replace(cfg, plant_factory="tests.test_can_fakeplant:FakePlant",
-                              run=hil_sim.RunSpec(idle_timeout_s=5.0, max_steps=40))
+    cfg = dataclasses.replace(cfg, run=hil_sim.RunSpec(idle_timeout_s=5.0, max_steps=40))
     result: dict = {}
     out = io.StringIO()
 
     def serve():
-        result.update(hil_sim.run(cfg, out=out))
+        result.update(hil_sim.run(cfg, out=out, factory=FakePlant))
 
     host = RobotBus(buses)
     th = threading.Thread(target=serve, daemon=True)

@@ -63,23 +63,29 @@ def _bad(mutate, match):
 
 def test_validation_errors_name_field_and_limit():
     _bad(lambda d: d["protocol"].update(watchdog_ms=0.1),
-         r"protocol\.watchdog_ms = 0\.1: must be in 1\.\.1000")
+         r"buses\.toml: protocol\.watchdog_ms = 0\.1 is outside \[1\.0, 1000\.0\] ms")
+    _bad(lambda d: d["protocol"].update(watchdog_ms=float("nan")),
+         r"protocol\.watchdog_ms must be a finite number, got nan")
     _bad(lambda d: d["host"].update(rx_deadline_ms=-1),
-         r"host\.rx_deadline_ms = -1: must be in 0\.05\.\.1000")
+         r"host\.rx_deadline_ms = -1\.0 is outside \[0\.05, 1000\.0\] ms")
     _bad(lambda d: d["host"].update(mode_retry_ticks=2.5),
-         r"host\.mode_retry_ticks = 2\.5: must be an integer")
-    _bad(lambda d: d["bus"][0].update(port=80), r"bus\[leg_l_upper\]\.port = 80: must be in 1024\.\.65535")
+         r"host\.mode_retry_ticks must be an integer, got 2\.5")
+    _bad(lambda d: d["bus"][0].update(port=80),
+         r"bus\[leg_l_upper\]\.port = 80 is outside \[1024, 65535\]")
     _bad(lambda d: d["bus"][1].update(port=43101), r"port = 43101: already used by bus 'leg_l_upper'")
-    _bad(lambda d: d["bus"][0].update(hop_limit=1), r"hop_limit = 1: must be 0")
+    _bad(lambda d: d["bus"][0].update(hop_limit=1), r"hop_limit = 1 is outside \[0, 0\] hops")
+    _bad(lambda d: d["bus"][0].update(hop_limit=True), r"hop_limit must be an integer, got True")
     _bad(lambda d: d["bus"][0].update(channel="10.0.0.1"), r"channel = '10\.0\.0\.1': must be a multicast")
     _bad(lambda d: d["bus"][0].update(bitrate=2_000_000),
-         r"bitrate = 2000000: must be in 10000\.\.1e\+06")
-    _bad(lambda d: d["bus"][0].update(interface="pcan"), r"interface = 'pcan': must be one of")
+         r"bitrate = 2000000 is outside \[10000, 1000000\] bit/s")
+    _bad(lambda d: d["bus"][0].update(interface="pcan"), r"interface = 'pcan' must be one of")
+    _bad(lambda d: d["bus"][0].update(name=""), r"bus\[0\]\.name = '': must be a non-empty string")
     _bad(lambda d: d["bus"][0].update(motors=["l_hip_yaw", "l_elbow"]), r"unknown joint 'l_elbow'")
+    _bad(lambda d: d["bus"][0].update(motors="l_knee"), r"motors must be a list of strings")
     _bad(lambda d: d["bus"][1]["motors"].append("l_hip_yaw"),
          r"device 'l_hip_yaw' is already on bus 'leg_l_upper'")
     _bad(lambda d: d["bus"][5].update(imu=[]), r"devices missing from every bus: imu")
-    _bad(lambda d: d["bus"][0].update(colour="red"), r"bus\[0\]\.colour: unknown field")
+    _bad(lambda d: d["bus"][0].update(colour="red"), r"unknown field\(s\) bus\[leg_l_upper\]\.colour")
     _bad(lambda d: d["bus"][0].update(fd=True), r"data_bitrate = None: required with fd = true")
     _bad(lambda d: d.update(bus=[]), r"at least one bus")
 
@@ -96,7 +102,7 @@ def test_load_errors_name_the_file(tmp_path):
         load_bus_config(tmp_path / "nope.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text("[[bus]\n")
-    with pytest.raises(ConfigError, match=r"bad\.toml: invalid TOML"):
+    with pytest.raises(ConfigError, match=r"bad\.toml: not valid TOML"):
         load_bus_config(bad)
 
 

@@ -60,6 +60,13 @@ class Device:
         self.stale_frames = 0       # frames with an old counter (late / delayed)
         self.duplicate_frames = 0   # second frame of the same part in one tick
         self.decode_errors = 0
+        # a second sender on this device's feedback ids (RobotBus: two different frames
+        # of one part with one counter); latched until clear_faults on a quiet bus
+        self.conflicts = 0          # conflicting frames seen
+        self.conflict_latched = False
+        self.conflict_tick = -1     # RobotBus tick of the last conflicting frame
+        self.conflict_id = 0        # arbitration id of the last conflicting frame
+        self.conflict_senders = 0   # most different frames seen with one counter
 
     @property
     def fresh(self) -> bool:
@@ -102,7 +109,9 @@ class MotorDriver(Device):
         self.fb_status = 0
         # mode handshake
         self.requested_mode: int | None = None
-        self.mode_sent_tick = -(1 << 30)
+        self.mode_sent_tick = -(1 << 30)      # last MOTOR_MODE frame (request or retry)
+        self.mode_request_tick = -(1 << 30)   # when requested_mode was last set / re-set
+        self.mode_confirmed = False           # a fresh feedback frame showed requested_mode
         # status / heartbeat
         self.state = int(JointMode.OFF)
         self.fault = p.Fault.NONE

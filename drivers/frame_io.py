@@ -33,6 +33,21 @@ and the emulator only need those three things, and a tuple costs nothing to buil
   (id, length) for sending (python-can copies or serialises it before ``send``
   returns).
 
+*Transport boundary*: everything either implementation returns from ``recv`` is a
+well-formed CAN frame -- an ``int`` id within 11 bits (29 with the extended flag;
+error frames carry their class bits there, at most 29 bits), ``bytes`` data of at
+most 8 bytes (classical) or one of the CAN FD lengths, consistent flags (no remote
+error or remote FD frame, bit-rate switch / error state only on FD, no data in a
+remote frame) -- so no code after it needs a ``try``. Anything else is dropped and
+counted per reason in ``rejected`` (a dict the caller may pass in and share with its
+own protocol-level counts; ``malformed`` is the total), as are remote frames, which
+the protocol does not use. ``UdpMulticastIO`` checks a datagram only on the slow
+path: one that matches a learned template (built from a frame that passed the
+checks) is a valid frame by construction, so the common case costs nothing more.
+``recv`` never raises: a failing python-can ``recv`` is counted (``recv_error``) and
+reads as "nothing waiting"; so is a run of ``MAX_SKIP`` rejected frames in one call,
+which bounds the time a flood of garbage can hold one call.
+
 Both raise ``can.CanError`` from ``send`` (counted by the callers) and return
 ``None`` from ``recv`` when nothing is waiting. ``sender(arb, dlc)`` gives a
 ``send(data, timeout)`` for one id and length, bound once (the per-tick frames of a
@@ -53,6 +68,68 @@ F_FD = 8          # CAN FD frame
 
 Frame = tuple[int, bytes, int]
 _DONTWAIT = socket.MSG_DONTWAIT
+
+# ------------------------------------------------------- transport boundary
+# reasons a received frame / datagram is dropped (keys of ``rejected``)
+R_NOT_MSGPACK = "not_msgpack"   # udp: the datagram does not unpack (or is oversize)
+R_NOT_A_FRAME = "not_a_frame"   # udp: not a map with arbitration_id and data
+R_TYPE = "type"                 # a field of the wrong type (id not int, data not bytes, ...)
+R_ID = "id_range"               # id beyond 11 bits (29 extended), or negative
+R_LENGTH = "length"             # data longer than 8 bytes classical, not a CAN FD length
+R_DLC = "dlc"                   # udp: dlc field differs from the data length
+R_FLAGS = "flags"               # inconsistent flags (see the module docstring)
+R_REMOTE = "remote"             # a remote frame: valid CAN, not in the protocol
+R_RECV = "recv_error"           # python-can's recv raised
+# protocol-level reasons the callers count in the same dict
+R_EXTENDED = "extended_id"      # a 29-bit id: valid CAN, not in the protocol
+REASONS = (R_NOT_MSGPACK, R_NOT_A_FRAME, R_TYPE, R_ID, R_LENGTH, R_DLC, R_FLAGS, R_REMOTE,
+           R_RECV)
+FD_LENGTHS = frozenset((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64))
+MAX_STD_ID = 0x7FF
+MAX_EXT_ID = 0x1FFFFFFF
+MAX_DATAGRAM = 4096      # python-can's largest frame encoding is ~200 bytes; recv buffer
+MAX_SKIP = 64            # rejected frames skipped in one recv call before it returns None
+
+
+def check_frame(arb: Any, data: Any, extended: Any = False, remote: Any = False,
+                error: Any = False, fd: Any = False, brs: Any = False,
+                esi: Any = False) -> Frame | str:
+    """The frame tuple of a received frame's fields, or the reason (``R_*``) it is not
+    a well-formed CAN frame the protocol could carry (module docstring)."""
+    if arb.__class__ is not int:
+        return R_TYPE
+    if data.__class__ is bytearray:
+        data = bytes(data)
+    elif data.__class__ is not bytes:
+        return R_TYPE
+    for f in (extended, remote, error, fd, brs, esi):
+        if f is not True and f is not False:
+            return R_TYPE
+    n = len(data)
+    if error:
+        if not 0 <= arb <= MAX_EXT_ID:      # error class bits, not an arbitration id
+            return R_ID
+        if remote or fd:
+            return R_FLAGS
+        if n > 8:
+            return R_LENGTH
+        return (arb, data, F_ERROR | (F_EXTENDED if extended else 0))
+    if not 0 <= arb <= (MAX_EXT_ID if extended else MAX_STD_ID):
+        return R_ID
+    if (brs or esi) and not fd:
+        return R_FLAGS
+    if remote:
+        return R_FLAGS if fd or n else R_REMOTE
+    if fd:
+        if n not in FD_LENGTHS:
+            return R_LENGTH
+    elif n > 8:
+        return R_LENGTH
+    return (arb, data, (F_EXTENDED if extended else 0) | (F_FD if fd else 0))
+
+
+def _count(rejected: dict[str, int], reason: str) -> None:
+    rejected[reason] = rejected.get(reason, 0) + 1
 
 
 # ------------------------------------------------------------- echo filter
@@ -147,9 +224,26 @@ def _flags(error: bool, extended: bool, remote: bool, fd: bool) -> int:
 
 
 def message_frame(msg: can.Message) -> Frame:
-    """A received ``can.Message`` as a hot-path frame tuple."""
+    """A received ``can.Message`` as a hot-path frame tuple (unchecked: tools, tests)."""
     return (msg.arbitration_id, bytes(msg.data),
             _flags(msg.is_error_frame, msg.is_extended_id, msg.is_remote_frame, msg.is_fd))
+
+
+def checked_message(msg: Any) -> Frame | str:
+    """``check_frame`` of a received ``can.Message`` (or of anything a virtual bus
+    delivers: an object without the attributes is ``R_NOT_A_FRAME``)."""
+    try:
+        arb, data = msg.arbitration_id, msg.data
+        ext, rtr, err, fd = msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame, msg.is_fd
+        brs, esi = msg.bitrate_switch, msg.error_state_indicator
+    except AttributeError:
+        return R_NOT_A_FRAME
+    # the common case first: a classical standard data frame, as python-can builds it
+    if (ext is False and rtr is False and err is False and fd is False and brs is False
+            and esi is False and arb.__class__ is int and 0 <= arb <= MAX_STD_ID
+            and data.__class__ is bytearray and len(data) <= 8):
+        return (arb, bytes(data), 0)
+    return check_frame(arb, data, ext, rtr, err, fd, brs, esi)
 
 
 class PythonCanIO:
@@ -158,10 +252,12 @@ class PythonCanIO:
     kind = "python-can"
     kernel_filter = False
 
-    def __init__(self, bus: can.BusABC, fd: bool = False):
+    def __init__(self, bus: can.BusABC, fd: bool = False,
+                 rejected: dict[str, int] | None = None):
         self.bus = bus
         self.fd = fd
         self.malformed = 0
+        self.rejected: dict[str, int] = {} if rejected is None else rejected
         self._msgs: dict[tuple[int, int, bool], can.Message] = {}
         try:
             f = bus.fileno()
@@ -195,10 +291,24 @@ class PythonCanIO:
         return send_data
 
     def recv(self) -> Frame | None:
-        msg = self.bus.recv(0)
-        if msg is None:
-            return None
-        return message_frame(msg)
+        """The next well-formed frame waiting, or None (module docstring)."""
+        for _ in range(MAX_SKIP):
+            try:
+                msg = self.bus.recv(0)
+            except Exception:  # noqa: BLE001 - a failing bus reads as "nothing waiting"
+                self._reject(R_RECV)
+                return None
+            if msg is None:
+                return None
+            fr = checked_message(msg)
+            if fr.__class__ is tuple:
+                return fr
+            self._reject(fr)
+        return None
+
+    def _reject(self, reason: str) -> None:
+        self.malformed += 1
+        _count(self.rejected, reason)
 
     def close(self) -> None:
         pass
@@ -214,8 +324,11 @@ class _Template:
 
 def _template(arb: int, dlc: int, error: bool, fd: bool) -> _Template | None:
     """python-can's encoding of a frame split around its data bytes; None if the
-    encoding does not have that shape (then the caller uses python-can's send)."""
+    encoding does not have that shape (then the caller uses python-can's send) or the
+    frame is not one python-can could encode (the caller's send then raises)."""
     from can.interfaces.udp_multicast.utils import pack_message
+    if not 0 <= dlc <= 64:
+        return None
 
     def packed(fill: int) -> bytes:
         return pack_message(can.Message(arbitration_id=arb, is_extended_id=False,
@@ -241,11 +354,12 @@ class UdpMulticastIO:
     kind = "udp_multicast"
 
     def __init__(self, bus: can.BusABC, group: str, port: int, fd: bool = False,
-                 drop_own: str | None = None):
+                 drop_own: str | None = None, rejected: dict[str, int] | None = None):
         import msgpack
         self.bus = bus
         self.fd = fd
         self.malformed = 0
+        self.rejected: dict[str, int] = {} if rejected is None else rejected
         self.kernel_filter = False
         fileno = bus.fileno()
         if not isinstance(fileno, int) or fileno < 0:
@@ -316,32 +430,58 @@ class UdpMulticastIO:
         return send_data
 
     def recv(self) -> Frame | None:
-        while True:
+        """The next well-formed frame waiting, or None (module docstring)."""
+        for _ in range(MAX_SKIP):
             try:
-                raw = self._recv(4096, _DONTWAIT)
+                raw = self._recv(MAX_DATAGRAM, _DONTWAIT)
             except (BlockingIOError, InterruptedError):
                 return None
+            except OSError:
+                self._reject(R_RECV)
+                return None
             # fast path: a datagram seen before in every byte but its data (the head
-            # and tail python-can's pack_message gives that id, length and flags)
+            # and tail python-can's pack_message gives that id, length and flags):
+            # valid by construction (only checked frames are learned)
             for n, heads in self._heads:
                 e = heads.get(raw[:n])
                 if e is not None:
                     arb, dlc, flags, tail = e
                     if raw[n + dlc:] == tail:
                         return (arb, raw[n:n + dlc], flags)
-            try:
-                d = self._unpack(raw, raw=False)
-                data = d["data"]
-                if not isinstance(data, bytes):
-                    data = bytes(data)
-                fr = (int(d["arbitration_id"]), data,
-                      _flags(d.get("is_error_frame", False), d.get("is_extended_id", True),
-                             d.get("is_remote_frame", False), d.get("is_fd", False)))
-            except Exception:  # noqa: BLE001 - a foreign datagram on our port: skip it
-                self.malformed += 1
-                continue
-            self._learn(raw, fr)
-            return fr
+            fr = self._parse(raw)
+            if fr.__class__ is tuple:
+                self._learn(raw, fr)
+                return fr
+            self._reject(fr)
+        return None
+
+    def _parse(self, raw: bytes) -> Frame | str:
+        """A datagram's frame (checked), or the reason it is dropped."""
+        if len(raw) >= MAX_DATAGRAM:
+            return R_NOT_MSGPACK              # truncated by recv: not python-can's
+        try:
+            d = self._unpack(raw, raw=False)
+        except Exception:  # noqa: BLE001 - anything msgpack refuses: a foreign datagram
+            return R_NOT_MSGPACK
+        if d.__class__ is not dict or "arbitration_id" not in d or "data" not in d:
+            return R_NOT_A_FRAME
+        get = d.get
+        data = get("data")
+        dlc = get("dlc", None)
+        remote = get("is_remote_frame", False)
+        if dlc is not None:
+            if dlc.__class__ is not int:
+                return R_TYPE
+            if remote is False and data.__class__ is bytes and dlc != len(data):
+                return R_DLC
+        # python-can's Message defaults: is_extended_id True, the others False
+        return check_frame(get("arbitration_id"), data, get("is_extended_id", True), remote,
+                           get("is_error_frame", False), get("is_fd", False),
+                           get("bitrate_switch", False), get("error_state_indicator", False))
+
+    def _reject(self, reason: str) -> None:
+        self.malformed += 1
+        _count(self.rejected, reason)
 
     def _learn(self, raw: bytes, fr: Frame) -> None:
         """Remember ``raw``'s head and tail if it is exactly python-can's encoding of
@@ -373,14 +513,16 @@ class UdpMulticastIO:
 
 
 def frame_io(bus: can.BusABC, interface: str, channel: str = "", port: int | None = None,
-             fd: bool = False, drop_own: str | None = None) -> PythonCanIO | UdpMulticastIO:
+             fd: bool = False, drop_own: str | None = None,
+             rejected: dict[str, int] | None = None) -> PythonCanIO | UdpMulticastIO:
     """The frame I/O for ``bus`` (opened by ``drivers.factory`` from a ``BusSpec``);
-    ``drop_own`` ("host" / "device"): the udp_multicast echo filter (module docstring)."""
+    ``drop_own`` ("host" / "device"): the udp_multicast echo filter; ``rejected``: the
+    dict the dropped frames are counted in, by reason (module docstring)."""
     if interface == "udp_multicast" and port is not None:
         try:
             from can.interfaces.udp_multicast import UdpMulticastBus
         except ImportError:  # pragma: no cover - python-can without udp_multicast
             UdpMulticastBus = None
         if UdpMulticastBus is not None and isinstance(bus, UdpMulticastBus):
-            return UdpMulticastIO(bus, channel, port, fd, drop_own)
-    return PythonCanIO(bus, fd)
+            return UdpMulticastIO(bus, channel, port, fd, drop_own, rejected)
+    return PythonCanIO(bus, fd, rejected)

@@ -1,7 +1,7 @@
 """Typed snapshots of bus and device health (``RobotBus.health()``)."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from hil.control.types import JointMode
 
@@ -22,6 +22,8 @@ class DeviceHealth:
     duplicate_frames: int   # repeated frames of one tick, ignored
     decode_errors: int      # malformed frames (wrong dlc / key), ignored
     saturated: bool = False  # sensor reports an axis at its range limit (F/T, IMU)
+    conflicts: int = 0       # frames of a second sender on the device's feedback ids
+    conflict_latched: bool = False  # BUS_CONFLICT latched by the host (until clear_faults)
 
 
 @dataclass(frozen=True)
@@ -56,6 +58,9 @@ class BusStats:
     overflow_ticks: int          # ticks that hit max_frames_per_tick
     kernel_filter: bool = False  # own frames dropped by a socket filter in the kernel
     #                              (udp_multicast): they never reach echoes_ignored
+    malformed: int = 0           # frames / datagrams dropped at the transport boundary
+    rejected: dict[str, int] = field(default_factory=dict)  # ... and the protocol's
+    #                              own drops (extended ids), by reason (drivers.frame_io R_*)
 
 
 @dataclass(frozen=True)
@@ -98,3 +103,12 @@ class BusHealth:
     @property
     def error_frames(self) -> int:
         return sum(b.error_frames for b in self.buses)
+
+    @property
+    def conflicts(self) -> dict[str, int]:
+        """Device label -> frames of a second sender seen on its feedback ids."""
+        return {d.label: d.conflicts for d in self.devices}
+
+    @property
+    def malformed(self) -> int:
+        return sum(b.malformed for b in self.buses)

@@ -91,6 +91,7 @@ class Fault(enum.IntEnum):
     ENCODER = 7
     POSITION_LIMIT = 8
     DRIVER_FAULT = 9      # any other internal fault
+    BUS_CONFLICT = 10     # two senders on the driver's ids (interleaved counter sequences)
 
 
 class FbStatus(enum.IntFlag):

@@ -20,6 +20,25 @@ delayed frames: ``stale_frames``), a second frame of one part in a tick
 (``duplicate_frames``), malformed frames (``decode_errors``). Error frames are
 decoded and surfaced per bus. Freshness, age and missed ticks are per device;
 latched driver faults come from the feedback status bits and the status frames.
+What the transport drops (not a CAN frame, ``drivers.frame_io``) and extended ids
+are counted per bus and reason (``BusStats.rejected``); nothing received raises.
+
+Bus conflict (a second sender on a device's feedback ids): a device answers each
+SYNC once, with that SYNC's counter, so two *different* frames of one part with one
+counter can only come from two senders -- a duplicate in the tick with other bytes,
+or a frame whose counter is the one accepted in the last ticks (it came after the
+drain had what it needed) with other bytes. Frame loss, delay and silence never make
+such a pair (a delayed frame is the only copy of its counter), so the first pair
+latches ``conflict_latched`` on the device, naming the id and the bus
+(``conflict_reason``); ``clear_faults`` clears it once the device's ids have been
+quiet for ``CONFLICT_QUIET_TICKS``. An identical copy is only a duplicate.
+
+Mode handshake: a mode request is re-sent every ``mode_retry_ticks`` while the driver
+reports another mode. ``mode_mismatch`` names the drivers that disagree with the
+request beyond that: a driver that confirmed the requested mode and then reports
+another without a latched fault (a MOTOR_MODE from someone else, a restarted driver),
+or one that has not taken the request after ``2 * mode_retry_ticks`` (the request and
+one retry each had a full retry period, so one lost frame is not enough).
 
 Per tick the fixed frames (SYNC per bus, each motor's command) go through senders
 bound once (``frame_io`` ``sender``), the commands are encoded from plain floats
@@ -46,11 +65,20 @@ from .bus_config import BusConfig
 from .devices import Device, FtSensor, Imu, MotorDriver, Part, make_device
 from .errors import BusState, CtrlStatus, ErrClass, decode_error_frame
 from .factory import close_buses, open_buses
-from .frame_io import F_ERROR, F_EXTENDED, frame_io
+from .frame_io import F_ERROR, F_EXTENDED, R_EXTENDED, frame_io
 from .health import BusHealth, BusStats, DeviceHealth, MotorHealth
 
 
 POLL_SAFETY_DEADLINE_S = 10.0
+# A latched bus conflict clears on clear_faults only after this many ticks without a
+# conflicting frame (an impostor that pauses less than that is still there).
+CONFLICT_QUIET_TICKS = 50
+# A frame is compared with the one accepted for its part only while that is recent
+# (the 8-bit counter repeats every 256 ticks).
+_CONFLICT_AGE = 128
+_MODE_NAMES = {int(m): m.name for m in JointMode}
+_MODE_MASK = int(p.FbStatus.MODE_MASK)      # plain ints: IntFlag operations cost ~1 us
+_FB_FAULT = int(p.FbStatus.FAULT)
 
 
 def _floats(a) -> list:
@@ -67,8 +95,9 @@ class _BusIo:
         self.fd = spec.fd
         # hot-path frame I/O: python-can's socket directly on udp_multicast (same
         # bytes on the wire), python-can's send / recv(0) otherwise
+        self.rejected: dict[str, int] = {}    # transport + protocol drops by reason
         self.fio = frame_io(bus, spec.interface, spec.channel, spec.port, spec.fd,
-                            drop_own="host")
+                            drop_own="host", rejected=self.rejected)
         self.send = self.fio.send
         self.recv = self.fio.recv
         self.send_sync = self.fio.sender(p.SYNC_ID, p.SYNC.dlc)
@@ -78,6 +107,8 @@ class _BusIo:
         self.status_ids: dict[int, MotorDriver] = {
             d.status_id: d for d in devices if isinstance(d, MotorDriver)}
         self.expected = sum(len(d.parts) for d in devices)
+        self.accepted: dict[int, bytes] = {}   # part id -> data of the last accepted frame
+        self.versions: dict[tuple[int, int], set[bytes]] = {}  # conflict path only
         self.missing = 0
         self.frames_this_tick = 0
         self.fileno: int | None = self.fio.fileno
@@ -112,9 +143,9 @@ class _BusIo:
     def stats(self) -> BusStats:
         return BusStats(self.name, self.state, self.error_frames, self.warning_frames,
                         self.passive_frames, self.bus_off_frames, self.last_error,
-                        self.echoes, self.unknown + self.fio.malformed, self.send_errors,
+                        self.echoes, self.unknown, self.send_errors,
                         self.last_send_error, self.incomplete_ticks, self.overflow_ticks,
-                        self.fio.kernel_filter)
+                        self.fio.kernel_filter, self.fio.malformed, dict(self.rejected))
 
 
 class RobotBus:
@@ -179,6 +210,7 @@ class RobotBus:
         self._cmd_counter = 0
         self.max_age_ticks = 0          # of the devices, when the last tick closed
         self.all_fresh_now = False      # every device fresh in the last tick
+        self.conflicts_latched = 0      # devices with a latched bus conflict
 
     # ------------------------------------------------------------ the tick
     def tick(self, cmd: JointCommands, t: float) -> SensorData:
@@ -224,13 +256,20 @@ class RobotBus:
                     for m, _, i, _ in self._cmd_tx]
         retry = self.cfg.host.mode_retry_ticks
         t = self._tx_timeout
+        tick = self.tick_count
         for (m, io, i, send), payload in zip(self._cmd_tx, payloads):
             want = int(mode[i])
-            if want != m.requested_mode or (
-                    m.reported_mode != want and self.tick_count - m.mode_sent_tick >= retry):
+            if want != m.requested_mode:
                 self.send_frame(io, m.mode_id, m.mode_request(want, self.counter))
                 m.requested_mode = want
-                m.mode_sent_tick = self.tick_count
+                m.mode_sent_tick = m.mode_request_tick = tick
+                m.mode_confirmed = False
+            elif m.fb_status & _MODE_MASK != want:
+                if tick - m.mode_sent_tick >= retry:
+                    self.send_frame(io, m.mode_id, m.mode_request(want, self.counter))
+                    m.mode_sent_tick = tick
+            elif not m.mode_confirmed and m.age_ticks == 0 and m.ever_fresh:
+                m.mode_confirmed = True      # this tick's feedback shows the request
             try:
                 send(payload, t)
             except can.CanError as exc:
@@ -327,11 +366,16 @@ class RobotBus:
             select.select(self._filenos, [], [], remaining)
 
     def _handle(self, io: _BusIo, fr: tuple[int, bytes, int]) -> None:
+        """One received frame (checked by the transport: ``drivers.frame_io``). Every
+        frame lands in exactly one counter; nothing raises."""
         arb, data, flags = fr
         if flags & F_ERROR:
             io.on_error_frame(arb, data)
             return
-        if not arb & p.FEEDBACK_BIT or flags & F_EXTENDED:
+        if flags & F_EXTENDED:
+            io.rejected[R_EXTENDED] = io.rejected.get(R_EXTENDED, 0) + 1
+            return
+        if not arb & p.FEEDBACK_BIT:
             io.echoes += 1          # own SYNC / command seen back, or another host's
             return
         entry = io.parts.get(arb)
@@ -353,14 +397,40 @@ class RobotBus:
             return
         if value[-1] != self.counter:
             dev.stale_frames += 1
+            prev = io.accepted.get(arb)      # same counter as the part's accepted frame?
+            if (prev is not None and prev[7] == data[7] and prev != data
+                    and dev.age_ticks < _CONFLICT_AGE):
+                self._conflict(io, dev, arb, prev, data)
             return
         if dev.rx_mask & part.bit:
             dev.duplicate_frames += 1
+            prev = io.accepted[arb]
+            if prev != data:
+                self._conflict(io, dev, arb, prev, data)
             return
         dev.rx_mask |= part.bit
+        io.accepted[arb] = data
         dev.on_part(part, value)
         io.missing -= 1
         self._pending -= 1
+
+    def _conflict(self, io: _BusIo, dev: Device, arb: int, prev: bytes, data: bytes) -> None:
+        """Two different frames of one part with one counter: a second sender."""
+        dev.conflicts += 1
+        dev.conflict_tick = self.tick_count
+        dev.conflict_id = arb
+        key = (arb, data[7])
+        seen = io.versions.get(key)
+        if seen is None:
+            if len(io.versions) >= 64:        # the conflict path only: keep it small
+                io.versions.clear()
+            seen = io.versions[key] = {prev}
+        seen.add(data)
+        if len(seen) > dev.conflict_senders:
+            dev.conflict_senders = len(seen)
+        if not dev.conflict_latched:
+            dev.conflict_latched = True
+            self.conflicts_latched += 1
 
     # ------------------------------------------------------------- outputs
     def sensors(self, t: float) -> SensorData:
@@ -388,7 +458,7 @@ class RobotBus:
         devices = tuple(DeviceHealth(d.label, d.kind, d.spec.bus, d.node, d.age_ticks == 0
                                      and d.ever_fresh, d.age_ticks, d.missed_ticks,
                                      d.stale_frames, d.duplicate_frames, d.decode_errors,
-                                     d.saturated)
+                                     d.saturated, d.conflicts, d.conflict_latched)
                         for d in self.devices)
         motors = tuple(MotorHealth(
             m.joint, JointMode(m.reported_mode) if m.reported_mode <= 2 else JointMode.OFF,
@@ -405,11 +475,59 @@ class RobotBus:
         self._send(io, arbitration_id, payload)
 
     def clear_faults(self, joints: tuple[str, ...] | None = None) -> None:
-        """Send CLEAR_FAULT to ``joints`` (default: all motors)."""
+        """Send CLEAR_FAULT to ``joints`` (default: all motors) and clear the latched
+        bus conflicts of those devices (default: every device) whose ids have been
+        quiet for ``CONFLICT_QUIET_TICKS`` (a conflict still going on stays latched)."""
         for m, io in self._motor_io:
             if joints is None or m.joint in joints:
                 self.send_frame(io, m.clear_id, m.clear_fault_request(self.counter))
                 m.mode_sent_tick = -(1 << 30)   # re-request the wanted mode next write
+                m.mode_request_tick = self.tick_count   # ... and give it its time again
+                m.mode_confirmed = False        # the driver comes back in DAMPING
+        if self.conflicts_latched:
+            for d in self.devices:
+                if d.conflict_latched and (joints is None or d.label in joints) and \
+                        self.tick_count - d.conflict_tick >= CONFLICT_QUIET_TICKS:
+                    d.conflict_latched = False
+                    self.conflicts_latched -= 1
+
+    # ---------------------------------------------------- conflicts, modes
+    def frames_malformed(self) -> int:
+        """Frames / datagrams dropped at the transport boundary, all buses."""
+        return sum(io.fio.malformed for io in self._io)
+
+    def conflict_reason(self) -> str | None:
+        """``bus conflict: <device> id 0x<id> on bus <bus> (<n> senders)`` for every
+        device with a latched conflict, or None."""
+        if not self.conflicts_latched:
+            return None
+        parts = [f"{d.label} id 0x{d.conflict_id:03X} on bus {d.spec.bus} "
+                 f"({d.conflict_senders} senders)" for d in self.devices if d.conflict_latched]
+        return "bus conflict: " + ", ".join(parts)
+
+    def mode_mismatch(self) -> list[tuple[str, str]]:
+        """(joint, why) of the drivers whose reported mode disagrees with the request
+        beyond the retry (module docstring). Fresh drivers without a latched fault only:
+        a stale one is reported as stale, a latched one by its fault."""
+        out: list[tuple[str, str]] = []
+        limit = 2 * self.cfg.host.mode_retry_ticks
+        tick = self.tick_count
+        for m in self.motors:
+            if m is None or m.requested_mode is None:
+                continue
+            st = m.fb_status
+            if st & _MODE_MASK == m.requested_mode or m.age_ticks != 0 or st & _FB_FAULT:
+                continue
+            have = _MODE_NAMES.get(st & _MODE_MASK, str(st & _MODE_MASK))
+            want = _MODE_NAMES.get(m.requested_mode, str(m.requested_mode))
+            if m.mode_confirmed:
+                out.append((m.joint, f"reports {have} after confirming {want} "
+                                     f"(changed without a request)"))
+            elif tick - m.mode_request_tick > limit:
+                out.append((m.joint, f"reports {have}, requested {want} "
+                                     f"{tick - m.mode_request_tick} ticks ago "
+                                     f"(not taken after {limit} ticks of retries)"))
+        return out
 
     def tare(self, sides: tuple[str, ...] | None = None) -> None:
         """Tare the F/T sensors (default both)."""

@@ -6,6 +6,10 @@ freshness / fault queries for the safety checks); ``CanRobotIO`` implements it o
 robot, or python-can ``virtual`` in tests). Tests wrap it to inject faults (NaN
 samples, out-of-range joints) without touching the drivers.
 
+Bus conflicts (a second sender on a device's ids) and modes a driver did not take
+or left without a request are queries too (``conflict_reason``, ``mode_mismatch``;
+``conflicts`` and ``frames_malformed`` for the status).
+
 Per-tick queries read the device objects' attributes directly (no allocation of
 the ``BusHealth`` snapshot, which is built only once a second for the status), and
 take the common answers from the summary the bus keeps when a tick closes
@@ -37,6 +41,10 @@ class RobotIO(Protocol):
     def stale(self, max_age_ticks: int) -> list[tuple[str, int]]: ...
 
     def latched(self, fresh_only: bool = False) -> dict[str, str]: ...
+
+    def conflict_reason(self) -> str | None: ...
+
+    def mode_mismatch(self) -> list[tuple[str, str]]: ...
 
     def all_damping(self) -> bool: ...
 
@@ -93,10 +101,15 @@ class CanRobotIO:
         return out
 
     def latched(self, fresh_only: bool = False) -> dict[str, str]:
-        """Joints with a latched driver fault -> fault name (TIMEOUT = watchdog).
+        """Joints with a latched driver fault -> fault name (TIMEOUT = watchdog), and
+        devices with a bus conflict latched by the host -> ``BUS_CONFLICT``.
         ``fresh_only``: only drivers whose feedback of this tick arrived (the fault bit
         of a stale driver is old news, e.g. just after a CLEAR_FAULT)."""
         out: dict[str, str] = {}
+        if self.bus.conflicts_latched:
+            for d in self.devices:
+                if d.conflict_latched:
+                    out[d.label] = p.Fault.BUS_CONFLICT.name
         for m in self.motors:
             if fresh_only and m.age_ticks != 0:
                 continue
@@ -108,6 +121,24 @@ class CanRobotIO:
                 else:
                     out[m.joint] = "DRIVER_FAULT"
         return out
+
+    def conflict_reason(self) -> str | None:
+        """``bus conflict: <device> id 0x<id> on bus <bus> (<n> senders)`` while the host
+        has a bus conflict latched (``RobotBus`` docstring), else None."""
+        return self.bus.conflict_reason()
+
+    def conflicts(self) -> dict[str, int]:
+        """Device label -> frames of a second sender seen on its feedback ids."""
+        return {d.label: d.conflicts for d in self.devices}
+
+    def frames_malformed(self) -> int:
+        """Frames / datagrams dropped at the transport boundary, all buses."""
+        return self.bus.frames_malformed()
+
+    def mode_mismatch(self) -> list[tuple[str, str]]:
+        """(joint, why) of drivers whose mode disagrees with the request beyond the
+        retry (an impostor's MOTOR_MODE, a restarted driver; ``RobotBus.mode_mismatch``)."""
+        return self.bus.mode_mismatch()
 
     def all_damping(self) -> bool:
         return all(m.ever_fresh and m.reported_mode == JointMode.DAMPING for m in self.motors)
@@ -121,8 +152,8 @@ class CanRobotIO:
             h = self.bus.health()
             self._errs = {b.name: b.error_frames for b in h.buses}
         errs = self._errs
-        return [StatusDevice(d.label, d.age_ticks, d.missed_ticks, errs.get(d.spec.bus, 0))
-                for d in self.devices]
+        return [StatusDevice(d.label, d.age_ticks, d.missed_ticks, errs.get(d.spec.bus, 0),
+                             d.conflicts) for d in self.devices]
 
     def health(self):
         return self.bus.health()

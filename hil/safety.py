@@ -7,7 +7,11 @@ tick of the fault. A FAULT is cleared only by the operator's ``clear``.
 
 Checks:
 - devices (READY, STAND, WALK): a device without a complete sample for more than
-  ``stale_ticks`` ticks; a latched driver fault (watchdog TIMEOUT, ESTOP, ...);
+  ``stale_ticks`` ticks; a bus conflict (a second sender on a device's ids, latched
+  by the host); a latched driver fault (watchdog TIMEOUT, ESTOP, BUS_CONFLICT seen by
+  the driver, ...); a driver whose mode disagrees with the request beyond the retry
+  (left it without a request: another sender's MOTOR_MODE, a restarted driver; or
+  never took it);
 - sensors (READY ...): a non-finite value anywhere in the sample;
 - output (when the control core ran): non-finite command; |tau_ff| above the joint's
   torque limit; measured torque at >= 99 % of the limit for ``torque_saturation_ticks``
@@ -93,10 +97,16 @@ class SafetyMonitor:
         if stale:
             who = ", ".join(f"{n} ({a} ticks)" for n, a in stale[:5])
             return f"stale device: {who} without a fresh sample (limit {self.spec.stale_ticks} ticks)"
+        conflict = robot.conflict_reason()
+        if conflict:
+            return conflict
         latched = robot.latched()
         if latched:
             desc = ", ".join(f"{j}={f}" for j, f in sorted(latched.items()))
             return f"driver fault latched: {desc}"
+        wrong = robot.mode_mismatch()
+        if wrong:
+            return "driver mode: " + ", ".join(f"{j} {why}" for j, why in wrong[:4])
         return None
 
     def check_sensors(self, s: SensorData) -> str | None:

@@ -29,6 +29,29 @@ Motor drivers: mode requests, impedance command, watchdog (no valid command for
 ``watchdog_ms`` in IMPEDANCE => DAMPING with fault TIMEOUT, latched until
 CLEAR_FAULT; a repeated counter is not a valid command), e-stop (fault ESTOP),
 status/heartbeat every ``1/status_rate_hz`` (staggered) and on every state change.
+
+Counters and conflicts (``drivers/PROTOCOL.md``, "Counters"): per bus, a SYNC counts
+only if it continues the sequence the devices follow (the next counter; in lock-step
+the one being gathered, or the one after it on a bus that lost that); a repeat or a
+counter of another sequence is ignored and counted (``syncs_ignored``), so a rogue
+SYNC steps nothing. A new sequence (the host restarted, or every bus lost SYNCs) is
+taken up once every bus has seen ``RESYNC_SYNCS`` consecutive counters of it. A
+command frame is judged against the last SYNC its bus took: a MOTOR_CMD counter must
+be that SYNC's counter mod 16, a MOTOR_MODE / CLEAR_FAULT / FT_TARE counter that
+SYNC's counter, else the frame is not acted on (``commands_mismatched``,
+``events_mismatched``). A driver latches ``Fault.BUS_CONFLICT`` (DAMPING, its command
+dropped, cleared by CLEAR_FAULT) on two different MOTOR_CMD frames with its period's
+counter or two different MOTOR_MODE requests in one SYNC period (no single sender
+does that), on ``CONFLICT_EVIDENCE`` mismatched frames within ``CONFLICT_WINDOW``
+periods (a lost SYNC explains one), and with every driver of its bus on SYNCs of
+another sequence interleaved with its own in ``SYNC_CONFLICT_EVENTS`` periods of that
+window (loss only ever skips ahead a little, which is not counted). ESTOP is acted on
+whatever its counter; a CLEAR_FAULT in the SYNC period of an ESTOP is refused.
+
+The receive path never raises: the transport checks every frame
+(``drivers.frame_io``; drops counted per bus and reason in ``stats.rejected``), the
+decoders' ``FrameError`` is counted (``malformed``), and the frames waiting for the
+next lock-step SYNC are bounded (``MAX_INBOX``; an e-stop always gets in).
 F/T and IMU: sampled on SYNC with seeded noise, the codec's quantisation and a
 latency in ticks; F/T bias + tare. Fault injection: drop a fraction of the device
 frames, silence / delay a device, inject error frames, saturate a sensor.
@@ -50,7 +73,7 @@ from drivers import protocol as p
 from drivers.bus_config import BusConfig, DeviceSpec
 from drivers.errors import ERROR_KINDS, make_error_frame
 from drivers.factory import close_buses, open_buses
-from drivers.frame_io import F_ERROR, F_EXTENDED, Frame, frame_io
+from drivers.frame_io import F_ERROR, F_EXTENDED, R_EXTENDED, Frame, frame_io
 from hil.control.types import JOINT_NAMES, N_JOINTS, JointCommands, JointMode, SensorData
 
 
@@ -185,10 +208,33 @@ class EmulatorStats:
     #                                  host stopping the VM does not show)
     gather_timeouts: int = 0
     send_errors: int = 0
+    # transport boundary and conflicts (module docstring)
+    rejected: dict = field(default_factory=dict)   # bus -> reason -> frames dropped
+    error_frames_in: int = 0         # error frames received (ignored by the devices)
+    feedback_ignored: int = 0        # device -> host ids heard (echoes, other devices)
+    unknown_ids: int = 0             # command ids of devices not emulated on that bus
+    syncs_ignored: int = 0           # SYNCs that did not continue the sequence
+    syncs_ignored_by_bus: dict = field(default_factory=dict)
+    resyncs: int = 0                 # new SYNC sequences taken up (restart, total loss)
+    commands_mismatched: int = 0     # MOTOR_CMD counter != SYNC counter mod 16: ignored
+    commands_conflicting: int = 0    # a second, different MOTOR_CMD with the period's counter
+    events_mismatched: int = 0       # MOTOR_MODE / CLEAR_FAULT / FT_TARE counter != SYNC's
+    clears_refused: int = 0          # CLEAR_FAULT in the SYNC period of an ESTOP
+    bus_conflicts: int = 0           # BUS_CONFLICT latched (per driver)
+    inbox_overflows: int = 0         # frames dropped: MAX_INBOX waiting for the next SYNC
 
 
 STALL_US = 300.0     # realtime: a stretch of work whose wall time exceeds its CPU time by more
 STALL_SPANS = 2000   # stall spans kept in the statistics (benchmarks line them up)
+
+# Conflict detection (module docstring). One lost SYNC makes one frame mismatch, so a
+# latch needs more than that; an impostor that sends every tick reaches it in 3 ticks.
+CONFLICT_EVIDENCE = 3      # mismatched command counters on one driver ...
+CONFLICT_WINDOW = 64       # ... within this many SYNC periods of its bus latch BUS_CONFLICT
+SYNC_CONFLICT_EVENTS = 2   # SYNC periods with another sequence's SYNCs, within the window
+RESYNC_SYNCS = 2           # consecutive counters of a new sequence on every bus to take it up
+LOSS_GAP = 4               # a SYNC this little ahead of its bus's last may be loss: not evidence
+MAX_INBOX = 256            # lock-step: frames kept per bus until its next SYNC (the host sends ~11)
 
 # ----------------------------------------------------------------- devices
 _FB_MODE_MASK = int(p.FbStatus.MODE_MASK)
@@ -217,22 +263,52 @@ class EmulatedMotor:
         self.status_counter = 0
         self.status_due = True          # announce the initial state
         self.history: deque = deque(maxlen=64)
+        # conflict detection: bus SYNC periods (accepted SYNCs) of the events
+        self.cmd_period = -1            # of the last accepted command
+        self.mode_period = -1           # of the last mode request taken, and its mode
+        self.mode_req = -1
+        self.estop_period = -1
+        self.evidence: deque = deque(maxlen=CONFLICT_EVIDENCE)   # mismatched frames
 
-    def on_cmd(self, v: codec.MotorCmd, now: float) -> None:
+    def on_cmd(self, v: codec.MotorCmd, now: float, period: int = 0,
+               sync: int | None = -1) -> None:
+        """A MOTOR_CMD received in bus SYNC period ``period`` after the SYNC with
+        counter ``sync`` (None: no SYNC yet; -1: not checked, for direct calls)."""
         if v.counter == self.last_counter:
+            if period == self.cmd_period and v != self.cmd:
+                self.stats.commands_conflicting += 1    # two senders, one counter
+                self.latch_conflict()
+                return
             self.cmd_stale = True
             self.stats.commands_repeated += 1
+            return
+        if sync != -1 and (sync is None or v.counter != sync & 0xF):
+            self.stats.commands_mismatched += 1
+            self._mismatch(period)
             return
         self.last_counter = v.counter
         self.cmd = v
         self.cmd_stale = False
         self.last_valid = now
+        self.cmd_period = period
         self.stats.commands_accepted += 1
 
-    def on_mode(self, mode: int, now: float) -> None:
+    def on_mode(self, mode: int, now: float, counter: int | None = None, period: int = 0,
+                sync: int | None = None) -> None:
+        """A MOTOR_MODE request received after the SYNC ``sync`` of bus SYNC period
+        ``period`` (``counter`` None: not checked, for direct calls)."""
+        if counter is not None and counter != sync:
+            self.stats.events_mismatched += 1
+            self._mismatch(period)
+            return
         if mode not in (0, 1, 2):
             self.stats.malformed += 1
             return
+        if counter is not None:
+            if period == self.mode_period and mode != self.mode_req:
+                self.latch_conflict()             # two different requests in one period
+                return
+            self.mode_period, self.mode_req = period, mode
         if self.fault != p.Fault.NONE and mode == JointMode.IMPEDANCE:
             self.stats.mode_refused += 1      # latched: only OFF / DAMPING allowed
             return
@@ -242,16 +318,43 @@ class EmulatedMotor:
             self.mode = mode
             self.status_due = True
 
-    def on_clear(self, now: float) -> None:
+    def on_clear(self, now: float, counter: int | None = None, period: int = 0,
+                 sync: int | None = None) -> None:
+        if counter is not None and counter != sync:
+            self.stats.events_mismatched += 1
+            self._mismatch(period)
+            return
+        if counter is not None and period == self.estop_period:
+            self.stats.clears_refused += 1    # the e-stop holds for its SYNC period
+            return
         if self.fault != p.Fault.NONE:
             self.fault = p.Fault.NONE
             self.mode = int(JointMode.DAMPING)
             self.status_due = True
+        self.evidence.clear()
         self.last_valid = now
 
-    def on_estop(self) -> None:
+    def on_estop(self, period: int = -1) -> None:
         self.fault = p.Fault.ESTOP
         self.mode = int(JointMode.DAMPING)
+        self.status_due = True
+        self.estop_period = period
+
+    def _mismatch(self, period: int) -> None:
+        ev = self.evidence
+        ev.append(period)
+        if len(ev) == CONFLICT_EVIDENCE and period - ev[0] < CONFLICT_WINDOW:
+            self.latch_conflict()
+
+    def latch_conflict(self) -> None:
+        """BUS_CONFLICT: DAMPING, latched until CLEAR_FAULT; the command in hand is
+        dropped (it may be either sender's). It replaces only a TIMEOUT (which INIT
+        clears by itself) so another latched fault keeps its code."""
+        self.stats.bus_conflicts += 1
+        if self.fault in (p.Fault.NONE, p.Fault.TIMEOUT):
+            self.fault = p.Fault.BUS_CONFLICT
+        self.mode = int(JointMode.DAMPING)
+        self.cmd = codec.MotorCmd(0.0, 0.0, 0.0, 0.0, 0.0, self.cmd.counter)
         self.status_due = True
 
     def check_watchdog(self, now: float) -> None:
@@ -281,6 +384,9 @@ class EmulatedMotor:
         self.status_due = False
         return p.frame_id(p.Func.MOTOR_STATUS, self.spec.node), data
 
+
+_DECODE = {"cmd": codec.decode_motor_cmd, "mode": codec.decode_motor_mode,
+           "clear": codec.decode_clear_fault, "tare": codec.decode_ft_tare}
 
 # a saturated ("overloaded") F/T reads twice its range on every axis
 _OVERLOAD_FT = 2.0 * np.array([codec.VEC3_LIMITS["ft_force"][2]] * 3
@@ -332,8 +438,14 @@ class _BusSide:
     has_imu: bool
     cmd_ids: dict[int, tuple[str, Any]] = field(default_factory=dict)
     inbox: list[tuple[str, Any]] = field(default_factory=list)
-    sync_count: int = 0              # SYNCs seen on this bus
-    last_sync: int | None = None     # counter of the last SYNC
+    inbox_estop: bool = False        # an e-stop is in the inbox (one is enough)
+    sync_count: int = 0              # SYNCs taken on this bus (its SYNC periods)
+    last_sync: int | None = None     # counter of the last SYNC taken
+    evidence: int = 0                # SYNCs of another sequence since the last one taken
+    interleaved: deque = field(default_factory=lambda: deque(maxlen=SYNC_CONFLICT_EVENTS))
+    cand: int | None = None          # the last SYNC not taken (a new sequence?) ...
+    cand_run: int = 0                # ... and how many consecutive counters end with it
+    rejected: dict = field(default_factory=dict)   # reason -> frames dropped
     outbox: list[tuple[int, bytes]] = field(default_factory=list)  # lockstep late reply
     outbox_counter: int | None = None
     held: Frame | None = None        # lockstep: next SYNC, waiting for the pending step
@@ -387,9 +499,13 @@ class CanEmulator:
                     has_imu = True
                     self.imu_spec = d
             bus = self._raw[spec.name]
+            rejected = self.stats.rejected[spec.name] = {}   # shared with the transport
+            self.stats.syncs_ignored_by_bus[spec.name] = 0
             self.sides.append(_BusSide(spec.name, bus, spec.fd, motors, fts, has_imu,
+                                       rejected=rejected,
                                        fio=frame_io(bus, spec.interface, spec.channel,
-                                                    spec.port, spec.fd, drop_own="device")))
+                                                    spec.port, spec.fd, drop_own="device",
+                                                    rejected=rejected)))
         self._motor_order = [m for s in self.sides for m in s.motors]
         self._poller = None
         self._side_by_fd: dict[int, _BusSide] = {}
@@ -413,7 +529,8 @@ class CanEmulator:
                      for func in (p.Func.MOTOR_FB, p.Func.FT_FORCE, p.Func.FT_TORQUE,
                                   p.Func.IMU_QUAT, p.Func.IMU_GYRO, p.Func.IMU_ACCEL)}
         self._delayed: list[tuple[int, _BusSide, int, bytes]] = []
-        self._pending_counter: int | None = None
+        self._pending_counter: int | None = None   # lock-step: gathering; real time: last
+        self._stepped: int | None = None           # lock-step: counter of the last step
         self._pending_since = 0.0
         self._sync_wall: float | None = None   # realtime: wall time of the latest new SYNC
         self._prepared: tuple | None = None    # realtime: (counter, sample, frames by bus)
@@ -530,96 +647,208 @@ class CanEmulator:
             return False
 
     def _on_frame(self, side: _BusSide, msg: Frame) -> None:
+        """One received frame (checked by the transport). Every frame lands in one
+        counter; nothing raises."""
         arb, data, flags = msg
-        if flags & (F_ERROR | F_EXTENDED) or arb & p.FEEDBACK_BIT:
-            return                        # own feedback echo / other devices / errors
+        if flags & F_ERROR:
+            self.stats.error_frames_in += 1
+            return
+        if flags & F_EXTENDED:
+            side.rejected[R_EXTENDED] = side.rejected.get(R_EXTENDED, 0) + 1
+            return
+        if arb & p.FEEDBACK_BIT:
+            self.stats.feedback_ignored += 1  # own feedback echo / other devices
+            return
         if self._ahead(side, msg):
             side.held = msg               # read on once the pending step is done
             return
         self.stats.frames_in += 1
-        try:
-            if arb == p.SYNC_ID:
-                self._on_sync(side, codec.decode_sync(data).counter)
+        if arb == p.SYNC_ID:
+            if len(data) != p.SYNC.dlc:
+                self.stats.malformed += 1
                 return
-            if arb == p.ESTOP_ID:
-                codec.decode_estop(data)
-                side.inbox.append(("estop", None))
-            else:
-                entry = side.cmd_ids.get(arb)
-                if entry is None:
-                    return                # a device not emulated on this bus
-                kind, dev = entry
-                value = {"cmd": codec.decode_motor_cmd, "mode": codec.decode_motor_mode,
-                         "clear": codec.decode_clear_fault,
-                         "tare": codec.decode_ft_tare}[kind](data)
-                side.inbox.append((kind, (dev, value)))
-        except codec.FrameError:
-            self.stats.malformed += 1
+            self._on_sync(side, data[0])
             return
+        if arb == p.ESTOP_ID:
+            try:
+                codec.decode_estop(data)
+            except codec.FrameError:
+                self.stats.malformed += 1
+                return
+            if not side.inbox_estop:      # never dropped; a second one adds nothing
+                side.inbox.append(("estop", None))
+                side.inbox_estop = True
+        else:
+            entry = side.cmd_ids.get(arb)
+            if entry is None:
+                self.stats.unknown_ids += 1   # a device not emulated on this bus
+                return
+            kind, dev = entry
+            try:
+                value = _DECODE[kind](data)
+            except codec.FrameError:
+                self.stats.malformed += 1
+                return
+            if len(side.inbox) >= MAX_INBOX:
+                self.stats.inbox_overflows += 1
+                return
+            side.inbox.append((kind, (dev, value)))
         if not self._lockstep:
             self._apply_inbox(side, self._wall())
 
     def _apply_inbox(self, side: _BusSide, now: float) -> None:
+        """The frames received since the bus's last SYNC taken, judged against it."""
+        period, sync = side.sync_count, side.last_sync
         for kind, payload in side.inbox:
             if kind == "estop":
                 for m in side.motors:       # each driver hears the e-stop on its own bus
-                    m.on_estop()
+                    m.on_estop(period)
                 continue
             dev, value = payload
             if kind == "cmd":
-                dev.on_cmd(value, now)
+                dev.on_cmd(value, now, period, sync)
             elif kind == "mode":
-                dev.on_mode(value.mode, now)
+                dev.on_mode(value.mode, now, value.counter, period, sync)
             elif kind == "clear":
-                dev.on_clear(now)
+                dev.on_clear(now, value.counter, period, sync)
             elif kind == "tare":
+                if value.counter != sync:
+                    self.stats.events_mismatched += 1
+                    continue
                 dev.tare_pending = True
                 self._invalidate()            # the prepared F/T values are pre-tare
         side.inbox.clear()
+        side.inbox_estop = False
 
-    def _on_sync(self, side: _BusSide, counter: int) -> None:
+    # --------------------------------------------------------------- SYNC
+    def _take_sync(self, side: _BusSide, counter: int) -> None:
+        """``counter`` continues this bus's sequence: the frames since its last SYNC
+        take effect (lock-step: stamped with that SYNC's time, one period per SYNC),
+        then it is the bus's SYNC. SYNCs of another sequence seen since the last one
+        taken make an interleave; ``SYNC_CONFLICT_EVENTS`` of them within
+        ``CONFLICT_WINDOW`` periods latch BUS_CONFLICT on the bus's drivers."""
         if self._lockstep:
-            # frames after the previous SYNC on this bus take effect now, stamped with
-            # the time of that SYNC (one period per SYNC: deterministic)
             self._apply_inbox(side, side.sync_count * self.cfg.period_s)
+        if side.evidence:
+            side.evidence = 0
+            il = side.interleaved
+            il.append(side.sync_count)
+            if len(il) == SYNC_CONFLICT_EVENTS and side.sync_count - il[0] < CONFLICT_WINDOW:
+                il.clear()
+                for m in side.motors:
+                    m.latch_conflict()
+        side.cand, side.cand_run = None, 0
         side.sync_count += 1
         side.last_sync = counter
-        if not self._lockstep:
-            if counter != self._pending_counter:
-                self._pending_counter = counter
-                self._sync_wall = self._wall()
-                self.stats.steps += 1
-                pr, self._prepared = self._prepared, None
-                self._flush_commit()
-                if pr is not None and pr[0] == counter:
-                    # sampled just before, the plant has not moved since; the histories
-                    # take the sample once the replies are out (_flush_commit)
-                    self._uncommitted = pr[1]
-                    self._reply_frames = (counter, pr[2])
-                    self.stats.prepared_replies += 1
-                else:
-                    self._reply_frames = None
-                    self._sample_all()
-            self._reply(side, counter)
+
+    def _ignore_sync(self, side: _BusSide, counter: int) -> bool:
+        """A SYNC that does not continue the sequence: counted, and evidence of a
+        second sequence unless it is a little ahead of the bus's last (SYNCs lost).
+        Returns True when every bus has now seen ``RESYNC_SYNCS`` consecutive counters
+        ending with ``counter``: the devices take up that sequence."""
+        self.stats.syncs_ignored += 1
+        self.stats.syncs_ignored_by_bus[side.name] += 1
+        last = side.last_sync
+        if last is None or not 1 <= (counter - last) & 0xFF <= LOSS_GAP:
+            side.evidence += 1
+        if side.cand is not None and counter == (side.cand + 1) & 0xFF:
+            side.cand_run += 1
+        else:
+            side.cand_run = 1
+        side.cand = counter
+        return all(sd.cand == counter and sd.cand_run >= RESYNC_SYNCS for sd in self.sides)
+
+    def _resync(self, counter: int) -> None:
+        """Take up a new SYNC sequence on every bus (the host restarted, or every bus
+        lost SYNCs): not an interleave."""
+        self.stats.resyncs += 1
+        for sd in self.sides:
+            sd.evidence = 0
+            self._take_sync(sd, counter)
+
+    def _on_sync(self, side: _BusSide, counter: int) -> None:
+        if counter == side.last_sync:         # a repeat: another sender, or a copy
+            self._ignore_sync(side, counter)  # (a repeat starts no new sequence)
             return
-        if side.outbox_counter == counter:
-            self.stats.late_syncs += 1        # this bus's SYNC came after the step
+        if not self._lockstep:
+            self._on_sync_realtime(side, counter)
+            return
+        if side.outbox_counter == counter:    # this bus's SYNC came after the step
+            self.stats.late_syncs += 1
+            self._take_sync(side, counter)
             self._send_outbox(side)
             return
-        if self._pending_counter is not None and counter != self._pending_counter:
-            self.stats.gather_timeouts += 1   # a SYNC was lost on some bus
+        pending = self._pending_counter
+        if pending is not None and counter == (pending + 1) & 0xFF:
+            self.stats.gather_timeouts += 1   # this bus lost the pending SYNC: step it
             self._step()
+            pending = None
+        if pending is not None:
+            if counter != pending:
+                if self._ignore_sync(side, counter):
+                    self._pending_counter = None
+                    self._resync(counter)
+                    self._gathered(counter)
+                return
+        elif self._stepped is not None and counter != (self._stepped + 1) & 0xFF:
+            if self._ignore_sync(side, counter):
+                self._resync(counter)
+                self._gathered(counter)
+            return
+        self._take_sync(side, counter)
+        self._gathered(counter)
+
+    def _gathered(self, counter: int) -> None:
+        """Lock-step: a bus took SYNC ``counter``; step once every bus has it."""
         if self._pending_counter is None:
             self._pending_counter = counter
             self._pending_since = self._wall()
         if all(s.last_sync == counter for s in self.sides):
             self._step()
 
+    def _on_sync_realtime(self, side: _BusSide, counter: int) -> None:
+        """Real time: a SYNC of the next counter samples every device; the same
+        counter on another bus gets that sample; anything else is ignored (or, on every
+        bus consecutively, a new sequence)."""
+        last = self._pending_counter
+        if last is not None and counter != last and counter != (last + 1) & 0xFF:
+            if self._ignore_sync(side, counter):
+                self._take_sample(counter)
+                for sd in self.sides:
+                    sd.evidence = 0
+                    self._take_sync(sd, counter)
+                    self._reply(sd, counter)
+                self.stats.resyncs += 1
+            return
+        self._take_sync(side, counter)
+        if counter != last:
+            self._take_sample(counter)
+        self._reply(side, counter)
+
+    def _take_sample(self, counter: int) -> None:
+        """Real time: a new SYNC counter: the prepared sample if it is this one's, else
+        sample now."""
+        self._pending_counter = counter
+        self._sync_wall = self._wall()
+        self.stats.steps += 1
+        pr, self._prepared = self._prepared, None
+        self._flush_commit()
+        if pr is not None and pr[0] == counter:
+            # sampled just before, the plant has not moved since; the histories
+            # take the sample once the replies are out (_flush_commit)
+            self._uncommitted = pr[1]
+            self._reply_frames = (counter, pr[2])
+            self.stats.prepared_replies += 1
+        else:
+            self._reply_frames = None
+            self._sample_all()
+
     # ------------------------------------------------------------ stepping
     def _step(self) -> None:
         """Lock-step: watchdogs, advance one period, sample, reply on every bus."""
         counter = self._pending_counter
         self._pending_counter = None
+        self._stepped = counter
         self.stats.steps += 1
         now = self.stats.steps * self.cfg.period_s
         self.plant.set_commands(self._effective_commands(now))

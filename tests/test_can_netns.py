@@ -1,5 +1,5 @@
 """Cross-process HIL over ``udp_multicast``: the controller side (RobotBus) and the
-fake robot (``python -m sim_target.hil_sim``, fake plant) as separate processes,
+fake robot (``hil_sim.run`` with the fake plant, ``fake_sim_argv``) as separate processes,
 talking only CAN-over-UDP, in lock-step, inside a private network namespace
 (``unshare -rn``; lo up with multicast, 224.0.0.0/4 routed via lo). hop_limit is 0
 and nothing leaves the namespace. Every subprocess has a timeout and is killed (with
@@ -29,10 +29,9 @@ HOST_SCRIPT = textwrap.dedent(r'''
     from hil.control.types import JointCommands, JointMode
 
     sim_cfg, buses_cfg, ticks = sys.argv[1], sys.argv[2], int(sys.argv[3])
-    emu = subprocess.Popen(
-        [sys.executable, "-m", "sim_target.hil_sim", "--config", sim_cfg,
-         "--plant", "tests.test_can_fakeplant:FakePlant", "--idle-timeout", "10"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    from tests.test_can_netns import fake_sim_argv
+    emu = subprocess.Popen(fake_sim_argv(sim_cfg, 10.0),
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     def fail(why):
         emu.kill()
         out, err = emu.communicate(timeout=10)
@@ -71,6 +70,29 @@ HOST_SCRIPT = textwrap.dedent(r'''
         "stale": sum(d.stale_frames for d in h.devices),
         "emulator": stats, "emulator_rc": emu.returncode}))
 ''')
+
+
+def fake_sim_argv(sim_cfg: str, idle_timeout_s: float) -> list[str]:
+    """``hil sim`` with the fake plant (``hil sim --plant`` names only the project's
+    plants, so the stand-in goes through ``hil_sim.run``'s ``factory``): prints the
+    "ready" line, serves until SIGTERM or idle, prints the statistics as JSON."""
+    code = ("import sys; from tests.test_can_netns import fake_sim_main; "
+            "sys.exit(fake_sim_main(sys.argv[1:]))")
+    return [sys.executable, "-c", code, sim_cfg, str(idle_timeout_s)]
+
+
+def fake_sim_main(argv: list[str]) -> int:
+    import dataclasses
+    from sim_target import hil_sim
+    from tests.test_can_fakeplant import FakePlant
+    cfg = hil_sim.load_sim_config(argv[0])
+    cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run,
+                                                           idle_timeout_s=float(argv[1])))
+    stop: list[int] = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    stats = hil_sim.run(cfg, lambda: bool(stop), factory=FakePlant)
+    print(json.dumps(stats, separators=(",", ":")), flush=True)
+    return 0
 
 
 def _netns_available() -> str | None:

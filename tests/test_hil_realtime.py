@@ -57,6 +57,8 @@ class MemoryRobot:
     def missing(self): return ()
     def stale(self, k): return []
     def latched(self, fresh_only=False): return {}
+    def conflict_reason(self): return None
+    def mode_mismatch(self): return []
     def all_damping(self): return True
     def status_devices(self): return [DeviceHealth("imu")]
     def close(self): pass

@@ -405,7 +405,7 @@ class ControllerProcess:
                  controller: WalkingController | None = None,
                  out: Callable[[str], None] | None = None,
                  lease_clock: Callable[[], float] = time.monotonic,
-                 hmac_key: bytes | None = None):
+                 hmac_key: bytes | None = None, estop_lc=None):
         from hil.lcm_bridge import CommandReceiver, TelemetryPublisher
         self.cfg = cfg
         self.clock = clock or cfg.loop.clock
@@ -429,6 +429,11 @@ class ControllerProcess:
         self.receiver = CommandReceiver(lc, auto_ack=False,
                                         max_per_poll=cfg.lcm.max_commands_per_tick,
                                         hmac_key=hmac_key)
+        # e-stops on their own channel and LCM instance (lcmtypes.channels.ESTOP), drained
+        # before anything else every tick
+        self.estop_receiver = None if estop_lc is None else CommandReceiver(
+            estop_lc, channel=channels.ESTOP, auto_ack=False, estop_only=True,
+            max_per_poll=cfg.lcm.max_commands_per_tick)
         self.lease = LeaseGate(cfg.operator.lease_timeout_s, lease_clock)
         self.lease_events: list[str] = []
         self.commands_refused = 0
@@ -544,6 +549,9 @@ class ControllerProcess:
                 self._support, self._support_since = tel.support, t
         if self.tick_index % self._status_every == 0:
             self.publish_status()
+        if self.estop_receiver is not None:
+            for oc in self.estop_receiver.poll():
+                self.handle_command(oc, source="lcm")
         lost = self.lease.expire()
         if lost is not None:
             self._on_lease_lost(f"operator lease lost: no heartbeat from "
@@ -634,7 +642,7 @@ class ControllerProcess:
         self._print(f"hil controller: [tick {self.tick_index} t={self.t:.3f}] {source} {what}: "
                     + ("accepted" if d.accepted else "REFUSED") + (f" ({d.reason})" if d.reason else ""))
         if source == "lcm":
-            self.receiver.ack(oc, d.accepted, d.reason)
+            self.receiver.ack(oc, d.accepted, d.reason)   # (one ack channel for both receivers)
             if not d.accepted:
                 self.commands_refused += 1
         return d
@@ -889,6 +897,8 @@ class ControllerProcess:
             self.publisher.close(2.0)
         finally:
             self.receiver.close()
+            if self.estop_receiver is not None:
+                self.estop_receiver.close()
             if self._sim_ack_sub is not None:
                 self.lc.unsubscribe(self._sim_ack_sub)
                 self._sim_ack_sub = None
@@ -994,9 +1004,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     robot = CanRobotIO(bus)
     proc = None
     try:
-        lc = lcm.LCM(url)
+        try:
+            lc, estop_lc = lcm.LCM(url), lcm.LCM(url)
+        except (RuntimeError, OSError) as e:
+            print(f"hil controller: error: cannot open LCM on {url!r}: {e}", file=sys.stderr)
+            return EXIT_ERROR
         proc = ControllerProcess(cfg, lc_cfg.params, robot, lc, script=script, out=say,
-                                 hmac_key=hmac_key)
+                                 hmac_key=hmac_key, estop_lc=estop_lc)
         say(f"hil controller: ready clock={proc.clock} rate={cfg.loop.rate_hz:g}Hz "
             f"buses={','.join(b.name for b in buses.buses)} rx_deadline={deadline:g}ms lcm={url} "
             f"d_inf={proc.safety.d_inf:.3f}m cp_fall={proc.safety.cp_limit:.3f}m "

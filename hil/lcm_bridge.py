@@ -259,7 +259,7 @@ class CommandReceiver:
     def __init__(self, lc: lcm.LCM, *, kind: str = "operator", channel: str | None = None,
                  ack_channel: str | None = None, limits: CommandLimits = LIMITS,
                  auto_ack: bool = True, max_per_poll: int = 64, remember: int = 64,
-                 hmac_key: bytes | None = None):
+                 hmac_key: bytes | None = None, estop_only: bool = False):
         if kind == "operator":
             self._lcm_type, self._from = operator_command_t, codec.operator_command_from_lcm
             channel = channel or channels.OPERATOR_COMMAND
@@ -282,6 +282,7 @@ class CommandReceiver:
         self.max_per_poll = int(max_per_poll)
         self._remember = int(remember)
         self._key = hmac_key
+        self.estop_only = estop_only     # the e-stop channel: anything else is refused
         # (lease_id, request_id) -> (content fingerprint, first answer or None = pending)
         self._answers: OrderedDict[tuple[int, int], tuple[bytes, CommandAck | None]] = OrderedDict()
         self._inbox: list = []
@@ -375,6 +376,9 @@ class CommandReceiver:
             self._inbox.append(cmd)
             if self.auto_ack:
                 self.ack(cmd, True)
+            return
+        if self.estop_only:
+            self._refuse(rid, lease, f"{m.command!s:.16} refused: only estop on {self.channel}")
             return
         if self._key is not None:
             why = auth.verify(m, self._key)
@@ -506,12 +510,15 @@ class CommandClient:
         no ack arrives within ``timeout_s`` per attempt."""
         cmd = self._stamp(cmd)
         data = self._encode(cmd)              # validates: CommandError before sending
+        estop = isinstance(cmd, OperatorCommand) and cmd.command is OperatorCommandKind.ESTOP
         rid = cmd.request_id
         key = (getattr(cmd, "lease_id", 0), rid)
         self._waiting.add(key)
         try:
             for _attempt in range(retries + 1):
                 with self._lock:
+                    if estop:                 # the e-stop's own channel first
+                        self._lc.publish(channels.ESTOP, data)
                     self._lc.publish(self.channel, data)
                 end = time.monotonic() + timeout_s
                 while key not in self._acks:

@@ -680,6 +680,8 @@ class ConsoleLink:
         else:
             ch, name, key = channels.SIM_COMMAND, f"sim {cmd.command.value}", (0, cmd.request_id)
         self._pending[key] = (name, time.monotonic() + self.ack_timeout_s)
+        if isinstance(cmd, OperatorCommand) and cmd.command is OperatorCommandKind.ESTOP:
+            self.lc.publish(channels.ESTOP, data)      # its own channel first
         self.lc.publish(ch, data)
 
     def release(self) -> None:

@@ -23,7 +23,7 @@ are enabled (IMPEDANCE) only after ``stop_cycles`` safe ticks.
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 from hil.control.types import Gait, OperatorIntent

@@ -15,6 +15,11 @@ STATUS = "HUBO_STATUS"                # controller_status_t, ~10 Hz
 # operator console -> controller, and the reply
 OPERATOR_COMMAND = "HUBO_CMD"         # operator_command_t
 OPERATOR_ACK = "HUBO_CMD_ACK"         # command_ack_t
+# e-stops also on a channel of their own (operator_command_t, command "estop"): the
+# controller reads it through an LCM instance subscribed to nothing else, whose
+# messages liblcm keeps apart from the command channel's, so a flood of commands
+# cannot queue ahead of an e-stop
+ESTOP = "HUBO_ESTOP"
 # operator / test harness -> simulator, and the reply
 SIM_COMMAND = "HUBO_SIM_CMD"          # sim_command_t
 SIM_ACK = "HUBO_SIM_ACK"              # command_ack_t
@@ -23,7 +28,7 @@ GROUND_TRUTH = "HUBO_SIM_TRUTH"       # sim_ground_truth_t
 # recorder barrier (hil.monitoring.LcmLogger.sync); plots ignore it
 LOG_SYNC = "HUBO_LOG_SYNC"
 
-ALL_CHANNELS = (TELEMETRY, STATUS, OPERATOR_COMMAND, OPERATOR_ACK, SIM_COMMAND,
+ALL_CHANNELS = (TELEMETRY, STATUS, OPERATOR_COMMAND, OPERATOR_ACK, ESTOP, SIM_COMMAND,
                 SIM_ACK, GROUND_TRUTH)
 
 MULTICAST_GROUP = "239.255.76.67"

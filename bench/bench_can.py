@@ -358,15 +358,15 @@ def _fmt_rt(name: str, r: dict) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--ticks", type=int, default=5000, help="timed ticks per variant")
+    from hil.config import ArgParser, int_arg
+    ap = ArgParser(prog="bench_can.py", description=__doc__.splitlines()[0])
+    ap.add_argument("--ticks", type=int_arg(10, 10_000_000, "ticks"), default=5000,
+                    help="timed ticks per variant")
     ap.add_argument("--plant", choices=("hold", "robot"), default="hold")
     ap.add_argument("--no-udp", action="store_true")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--udp-inner", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
-    if a.ticks < 10:
-        ap.error("--ticks must be >= 10")
     if a.udp_inner:
         return udp_inner(a.ticks, a.plant)
     t_start = time.monotonic()

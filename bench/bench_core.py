@@ -10,7 +10,6 @@ the controller process.
 """
 from __future__ import annotations
 
-import argparse
 import gc
 import json
 import os
@@ -21,6 +20,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from hil.config import ArgParser, int_arg  # noqa: E402
 from hil.control.controller import WalkingController  # noqa: E402
 from hil.control.types import Gait, OperatorIntent  # noqa: E402
 from hil.controller_config import load_controller_params  # noqa: E402
@@ -29,8 +29,8 @@ from sim_target.sensor_model import NoiseParams, SensorModel  # noqa: E402
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--ticks", type=int, default=10000)
+    ap = ArgParser(prog="bench_core.py")
+    ap.add_argument("--ticks", type=int_arg(100, 10_000_000, "ticks"), default=10000)
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     p = load_controller_params()

@@ -63,6 +63,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hil import netns  # noqa: E402
+from hil.config import (ArgParser, dir_arg, float_arg, float_list_arg,  # noqa: E402
+                        path_arg)
 
 CONFIG = ROOT / "config"
 LCM_PORT = 7741
@@ -588,21 +590,34 @@ def describe(r: dict) -> list[str]:
 
 
 # ====================================================================== main
+def _floor_duration(s: str) -> float:
+    """0 (skip) or 1..3600 s."""
+    v = float_arg(0.0, 3600.0, "s")(s)
+    if 0.0 < v < 1.0:
+        raise argparse.ArgumentTypeError(f"must be 0 (skip) or in [1.0, 3600.0] s, got {s!r}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python bench/bench_hil.py",
-                                 description=__doc__.split("\n\n")[0])
-    ap.add_argument("--duration", type=float, default=60.0, help="the 500 Hz run (s, default 60)")
-    ap.add_argument("--rates", default="250,333.333,750,1000",
-                    help="other rates to try (Hz, comma-separated; 500 is the main run)")
-    ap.add_argument("--sweep-duration", type=float, default=15.0, help="s per other rate")
+    ap = ArgParser(prog="python bench/bench_hil.py", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration", type=float_arg(1.0, 3600.0, "s"), default=60.0,
+                    help="the 500 Hz run (s, default 60)")
+    ap.add_argument("--rates", type=float_list_arg(50.0, 2000.0, "Hz", max_len=20),
+                    default=[250.0, 333.333, 750.0, 1000.0],
+                    help="other rates to try (Hz, comma-separated, the loop's 50..2000; 500 is "
+                    "the main run)")
+    ap.add_argument("--sweep-duration", type=float_arg(1.0, 3600.0, "s"), default=15.0,
+                    help="s per other rate")
     ap.add_argument("--no-sweep", action="store_true")
-    ap.add_argument("--floor-duration", type=float, default=60.0,
+    ap.add_argument("--floor-duration", type=_floor_duration, default=60.0,
                     help="s per machine-floor probe (2 ms, then 1 ms deadlines); 0 = skip")
     ap.add_argument("--floor-probe", default=None, help=argparse.SUPPRESS)   # internal
-    ap.add_argument("--workdir", default=None, help="keep configs, logs and outputs here")
-    ap.add_argument("--spy-log", default=None, metavar="LCMLOG",
+    ap.add_argument("--workdir", type=dir_arg(), default=None,
+                    help="keep configs, logs and outputs here")
+    ap.add_argument("--spy-log", type=path_arg("file"), default=None, metavar="LCMLOG",
                     help="only decode this log as lcm-spy would (no run)")
-    ap.add_argument("--cache-dir", default=None, help="types jar cache (default ~/.cache)")
+    ap.add_argument("--cache-dir", type=dir_arg(), default=None,
+                    help="types jar cache (default ~/.cache)")
     ap.add_argument("--json", action="store_true")
     return ap
 
@@ -619,13 +634,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hil spy, headless: {cmd}")
         print(table, end="")
         return 0
-    if not 1.0 <= a.duration <= 3600 or not 1.0 <= a.sweep_duration <= 3600:
-        raise SystemExit("--duration and --sweep-duration must be in 1..3600 s")
-    if not (a.floor_duration == 0 or 1.0 <= a.floor_duration <= 3600):
-        raise SystemExit("--floor-duration must be 0 or in 1..3600 s")
-    rates = [] if a.no_sweep else [float(x) for x in a.rates.split(",") if x.strip()]
-    if any(not 50 <= r <= 2000 for r in rates):
-        raise SystemExit("--rates must be within 50..2000 Hz (the loop's limits)")
+    rates = [] if a.no_sweep else a.rates
     if not netns.inside():
         return netns.exec_inside([sys.executable, str(Path(__file__).resolve()), *argv], "bench_hil")
     work = Path(a.workdir) if a.workdir else Path(tempfile.mkdtemp(prefix="bench_hil_"))

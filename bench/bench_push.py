@@ -15,7 +15,6 @@ DESIGN §5 for this robot (omega = 3.30 1/s, m = 80 kg).
 """
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import sys
@@ -23,6 +22,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from hil.config import ArgParser, float_arg, int_arg  # noqa: E402
 from hil.scenarios import ScenarioOptions, run_push, run_terrain  # noqa: E402
 
 PHASES = [0.05 + 0.1 * i for i in range(10)]
@@ -47,16 +47,18 @@ def _terrain(args):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser()
+    impulse = float_arg(0.0, 200.0, "Ns", lo_open=True)
+    ap = ArgParser(prog="bench_push.py")
     ap.add_argument("what", choices=["phases", "max", "terrain", "noise"])
-    ap.add_argument("--impulse-lateral", type=float, default=30.0)
-    ap.add_argument("--impulse-forward", type=float, default=20.0)
-    ap.add_argument("--impulse-inward", type=float, default=0.0,
+    ap.add_argument("--impulse-lateral", type=impulse, default=30.0)
+    ap.add_argument("--impulse-forward", type=impulse, default=20.0)
+    ap.add_argument("--impulse-inward", type=float_arg(0.0, 200.0, "Ns"), default=0.0,
                     help="also lateral inward pushes (both sides) of this impulse over the phases; 0 = not")
-    ap.add_argument("--step", type=float, default=5.0)
-    ap.add_argument("--height", type=float, default=0.02)
-    ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--step", type=float_arg(0.5, 120.0, "Ns"), default=5.0,
+                    help="impulse increment of `max` (up to 120 Ns)")
+    ap.add_argument("--height", type=float_arg(0.0, 0.1, "m", lo_open=True), default=0.02)
+    ap.add_argument("--seeds", type=int_arg(1, 10000), default=5)
+    ap.add_argument("--jobs", type=int_arg(1, 256), default=2)
     a = ap.parse_args(argv)
     with ProcessPoolExecutor(a.jobs) as ex:
         if a.what == "phases":

@@ -7,11 +7,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 
+from .config import (IMAGE_SUFFIXES, ArgParser, float_arg, float_list_arg, int_arg,
+                     out_path_arg, path_arg)
 
-from .config import finite_arg as _finite  # noqa: E402
+DIRECTIONS = ["left", "right", "forward", "backward"]
+# static bounds of the scenario options; the controller config's own limits (e.g.
+# adjust.max_step_length) are checked again when the scenario starts
+STEP_LENGTH_M = 0.6           # the largest adjust.max_step_length a config may have
+IMPULSE = float_arg(0.0, 200.0, "Ns", lo_open=True)
+PUSH_DURATION = float_arg(0.0, 1.0, "s", lo_open=True)
 
 
 def _transport(p: argparse.ArgumentParser) -> None:
@@ -21,13 +27,14 @@ def _transport(p: argparse.ArgumentParser) -> None:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--payload-kg", type=_finite("--payload-kg"), default=0.0,
+    p.add_argument("--seed", type=int_arg(0, 2 ** 32 - 1), default=0)
+    p.add_argument("--payload-kg", type=float_arg(0.0, 40.0, "kg"), default=0.0,
                    help="extra mass on the upper body, unknown to the controller (0-40 kg)")
-    p.add_argument("--noise-scale", type=_finite("--noise-scale"), default=0.0,
-                   help="multiplies the configured sensor noise (0 = ideal sensors)")
-    p.add_argument("--plot", metavar="FILE.png")
-    p.add_argument("--config", metavar="CONTROLLER.toml", help="controller configuration")
+    p.add_argument("--noise-scale", type=float_arg(0.0, 10.0), default=0.0,
+                   help="multiplies the configured sensor noise (0 = ideal sensors, at most 10)")
+    p.add_argument("--plot", metavar="FILE.png", type=out_path_arg(IMAGE_SUFFIXES))
+    p.add_argument("--config", metavar="CONTROLLER.toml", type=path_arg("file"),
+                   help="controller configuration")
     p.add_argument("--json", action="store_true", help="last stdout line is one JSON object")
 
 
@@ -37,44 +44,47 @@ def _ablation(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="hil", description="Capture-point HIL walking controller")
+    ap = ArgParser(prog="hil", description="Capture-point HIL walking controller")
     sub = ap.add_subparsers(dest="cmd", required=True)
 
     sc = sub.add_parser("scenario", help="run a direct-mode scenario").add_subparsers(dest="scenario", required=True)
     s = sc.add_parser("stand")
-    s.add_argument("--duration", type=_finite("--duration"), default=10.0)
-    s.add_argument("--push-impulse", type=_finite("--push-impulse"), default=0.0)
-    s.add_argument("--push-direction", choices=["left", "right", "forward", "backward"], default="forward")
-    s.add_argument("--push-duration", type=_finite("--push-duration"), default=0.1)
+    s.add_argument("--duration", type=float_arg(0.1, 600.0, "s"), default=10.0)
+    s.add_argument("--push-impulse", type=float_arg(0.0, 200.0, "Ns"), default=0.0,
+                   help="0 = no push")
+    s.add_argument("--push-direction", choices=DIRECTIONS, default="forward")
+    s.add_argument("--push-duration", type=PUSH_DURATION, default=0.1)
     _common(s)
     w = sc.add_parser("walk")
-    w.add_argument("--steps", type=int, required=True)
-    w.add_argument("--step-length", type=_finite("--step-length"), default=0.0)
-    w.add_argument("--step-width", type=_finite("--step-width"), default=None)
-    w.add_argument("--step-time", type=_finite("--step-time"), default=None)
+    w.add_argument("--steps", type=int_arg(1, 1000), required=True)
+    w.add_argument("--step-length", type=float_arg(-STEP_LENGTH_M, STEP_LENGTH_M, "m"), default=0.0)
+    w.add_argument("--step-width", type=float_arg(0.1, 0.7, "m"), default=None)
+    w.add_argument("--step-time", type=float_arg(0.2, 3.0, "s"), default=None)
     _transport(w)
     _common(w)
     pu = sc.add_parser("push")
-    pu.add_argument("--direction", choices=["left", "right", "forward", "backward"], required=True)
-    pu.add_argument("--impulse", type=_finite("--impulse"), required=True)
-    pu.add_argument("--push-duration", type=_finite("--push-duration"), default=0.1)
-    pu.add_argument("--phase", type=_finite("--phase"), default=0.5)
+    pu.add_argument("--direction", choices=DIRECTIONS, required=True)
+    pu.add_argument("--impulse", type=IMPULSE, required=True)
+    pu.add_argument("--push-duration", type=PUSH_DURATION, default=0.1)
+    pu.add_argument("--phase", type=float_arg(0.0, 1.0), default=0.5,
+                    help="fraction of the single support at which the push starts")
     pu.add_argument("--inward", action="store_true")
-    pu.add_argument("--steps", type=int, default=12)
+    pu.add_argument("--steps", type=int_arg(6, 200), default=12)
     _ablation(pu)
     _transport(pu)
     _common(pu)
     te = sc.add_parser("terrain")
-    te.add_argument("--block-height", type=_finite("--block-height"), required=True)
-    te.add_argument("--steps", type=int, required=True)
-    te.add_argument("--step-length", type=_finite("--step-length"), default=0.15)
+    te.add_argument("--block-height", type=float_arg(0.0, 0.1, "m", lo_open=True), required=True)
+    te.add_argument("--steps", type=int_arg(1, 1000), required=True)
+    te.add_argument("--step-length", type=float_arg(-STEP_LENGTH_M, STEP_LENGTH_M, "m"), default=0.15)
     _ablation(te)
     _common(te)
 
     idf = sub.add_parser("identify", help="system identification").add_subparsers(dest="what", required=True)
     cm = idf.add_parser("com-model", help="fit eq. 8 to a sinusoidal COM excitation")
-    cm.add_argument("--amplitude", type=_finite("--amplitude"), default=0.01)
-    cm.add_argument("--freqs", type=str, default="0.3,0.5,0.8,1.0,1.3,1.7,2.2,3.0")
+    cm.add_argument("--amplitude", type=float_arg(0.001, 0.05, "m"), default=0.01)
+    cm.add_argument("--freqs", type=float_list_arg(0.05, 10.0, "Hz", max_len=50),
+                    default=[0.3, 0.5, 0.8, 1.0, 1.3, 1.7, 2.2, 3.0])
     cm.add_argument("--json", action="store_true")
 
     for name, helptext in (("bus-load", "CAN bus load per bus"), ("sim", "fake robot on the CAN bus"),
@@ -131,8 +141,7 @@ def main(argv: list[str] | None = None) -> int:
             return _scenario(a)
         if a.cmd == "identify":
             from .identify import identify_com_model
-            freqs = [float(f) for f in a.freqs.split(",")]
-            res = identify_com_model(a.amplitude, freqs)
+            res = identify_com_model(a.amplitude, a.freqs)
             print(res.report())
             if a.json:
                 print(json.dumps(res.to_json()))
@@ -160,10 +169,10 @@ def _scenario_over_can(a) -> int:
               "(the fake robot's configuration is config/sim_can.toml)", file=sys.stderr)
         return 2
     argv = [sys.executable, "-m", "hil.hil_run", "--clock", "lockstep", "--json", "--quiet",
-            "--plot", a.plot or ""]
+            "--plot", str(a.plot or "")]
     if a.scenario == "walk":
         if not 1 <= a.steps <= 200:
-            print(f"hil: error: --steps must be in [1, 200] over CAN, got {a.steps}", file=sys.stderr)
+            print(f"hil: error: --steps: must be in [1, 200] over CAN, got {a.steps}", file=sys.stderr)
             return 2
         argv += ["--steps", str(a.steps), "--step-length", str(a.step_length), "--push-impulse", "0"]
     else:
@@ -172,9 +181,6 @@ def _scenario_over_can(a) -> int:
             _check_push(a.impulse, a.direction, a.push_duration)
         except ValueError as e:
             print(f"hil: error: {e}", file=sys.stderr)
-            return 2
-        if not 0.0 <= a.phase <= 1.0:
-            print(f"hil: error: --phase must be in [0, 1], got {a.phase}", file=sys.stderr)
             return 2
         ssp = p.gait.step_time - p.gait.dsp_time
         argv += ["--steps", str(a.steps), "--push-impulse", str(a.impulse), "--push-direction", a.direction,

@@ -329,9 +329,15 @@ def path_arg(kind: str = "file") -> Callable[[str], Path]:
     return conv
 
 
-def out_path_arg(suffix: str | None = None, allow_empty: bool = False) -> Callable[[str], str]:
+IMAGE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg", ".eps", ".ps", ".tif", ".tiff", ".webp")
+
+
+def out_path_arg(suffix: str | tuple[str, ...] | None = None,
+                 allow_empty: bool = False) -> Callable[[str], str]:
     """argparse type: a file to write: its directory exists, it is not a directory;
-    with ``suffix`` (e.g. ".png") it must end so. ``allow_empty``: '' means "none"."""
+    with ``suffix`` (".png", or a tuple of them) it must end so. ``allow_empty``: ''
+    means "none"."""
+    suffixes = (suffix,) if isinstance(suffix, str) else suffix
     def conv(s: str) -> str:
         if s == "" and allow_empty:
             return s
@@ -343,8 +349,8 @@ def out_path_arg(suffix: str | None = None, allow_empty: bool = False) -> Callab
         parent = p.parent if str(p.parent) else Path(".")
         if not parent.is_dir():
             raise _bad(f"directory {str(parent)!r} does not exist (for {s!r})")
-        if suffix and p.suffix.lower() != suffix:
-            raise _bad(f"must end in {suffix}, got {s!r}")
+        if suffixes and p.suffix.lower() not in suffixes:
+            raise _bad(f"must end in {' | '.join(suffixes)}, got {s!r}")
         return s
     conv.__name__ = "file"
     return conv

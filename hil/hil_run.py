@@ -22,8 +22,15 @@ delta_xi_eos, loop timing) and a Fig. 8 plot from the LCM log recorded by
   over LCM like an operator (``--commands lcm``, the default there).
 
 Every wait is bounded (``--timeout`` overall); on any error or timeout every child
-process group is killed. Exit status: 0 the run completed (survived or not: see
-the summary), 1 the run failed (a process died, timeout), 126 no namespace.
+process group is killed. The children (fake robot, controller, lcm-logger) also die
+with this process if it is killed outright (parent-death signal, ``hil.netns.
+die_with_parent``: SIGTERM, so the controller still damps the motors and the
+logger closes its file), and are reaped.
+
+Exit status: 0 the run completed (survived or not, the controller ended cleanly or in
+FAULT: see the summary), 1 the run failed (a process died, timeout), 2 bad arguments
+(every option's range is in its error message), 126 no private namespace here,
+130 interrupted (SIGINT / SIGTERM; the children were stopped).
 """
 from __future__ import annotations
 
@@ -31,7 +38,6 @@ import argparse
 import json
 import math
 import os
-import select
 import signal
 import subprocess
 import sys
@@ -44,10 +50,18 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from hil import netns
+from hil.config import IMAGE_SUFFIXES, ArgParser, dir_arg, float_arg, int_arg, out_path_arg
 from hil.push_recovery import PushRecovery
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config"
+
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+# the controller's own exit codes a completed run may end with: 0 clean stop, 3 it
+# ended in FAULT (the robot fell: the summary says so), 130 stopped by our SIGINT
+# (the lasting FAULT, or the shutdown in LCM mode)
+CONTROLLER_DONE = (0, 3, 130)
 
 
 class RunError(RuntimeError):
@@ -195,7 +209,8 @@ class Child:
 def _spawn(name: str, argv: list[str], env: dict, echo: bool, cpu: int | None = None,
            fifo: int = 0) -> Child:
     p = subprocess.Popen(argv, cwd=ROOT, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True, start_new_session=True)
+                         stderr=subprocess.PIPE, text=True, start_new_session=True,
+                         preexec_fn=netns.die_with_parent(signal.SIGTERM))
     c = Child(name, p, echo=echo)
     if cpu is not None:
         try:
@@ -235,71 +250,85 @@ def _sequence(a: argparse.Namespace) -> list[dict]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m hil.hil_run", description=__doc__.split("\n\n")[0])
+    ap = ArgParser(prog="hil run", description=__doc__.split("\n\n")[0])
     ap.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
     ap.add_argument("--commands", choices=("script", "lcm"), default=None,
                     help="controller-side script (default lockstep) or live LCM commands "
                     "(default realtime)")
-    ap.add_argument("--steps", type=int, default=10, help="steps before stop (default 10)")
-    ap.add_argument("--step-length", type=float, default=0.0)
-    ap.add_argument("--stand-s", type=float, default=1.0, help="standing time before the walk "
-                    "and before the shutdown (s)")
-    ap.add_argument("--push-impulse", type=float, default=30.0, help="N*s (0 = no push)")
+    ap.add_argument("--steps", type=int_arg(1, 200), default=10, help="steps before stop (default 10)")
+    ap.add_argument("--step-length", type=float_arg(-0.6, 0.6, "m"), default=0.0)
+    ap.add_argument("--stand-s", type=float_arg(0.0, 600.0, "s"), default=1.0,
+                    help="standing time before the walk and before the shutdown (s)")
+    ap.add_argument("--push-impulse", type=float_arg(0.0, 200.0, "Ns"), default=30.0,
+                    help="N*s (0 = no push)")
     ap.add_argument("--push-direction", choices=("left", "right", "forward", "backward"),
                     default="left")
-    ap.add_argument("--push-duration", type=float, default=0.1)
+    ap.add_argument("--push-duration", type=float_arg(0.0, 1.0, "s", lo_open=True), default=0.1)
     ap.add_argument("--push-when", choices=("walk", "stand"), default="walk",
                     help="push during the walk (default) or standing after it")
-    ap.add_argument("--push-after-steps", type=int, default=4)
-    ap.add_argument("--push-swing-delay", type=float, default=0.3,
+    ap.add_argument("--push-after-steps", type=int_arg(0, 199), default=4,
+                    help="steps walked before the push (< --steps)")
+    ap.add_argument("--push-swing-delay", type=float_arg(0.0, 3.0, "s"), default=0.3,
                     help="s into the single support of the pushed side")
-    ap.add_argument("--plot", default="hil_run_fig8.png", help="Fig. 8 output ('' = none)")
-    ap.add_argument("--log", default=None, help="LCM log file (default in the work dir)")
-    ap.add_argument("--workdir", default=None, help="keep configs and logs here")
-    ap.add_argument("--lcm-port", type=int, default=7667)
-    ap.add_argument("--telemetry-rate", type=float, default=100.0)
+    ap.add_argument("--plot", type=out_path_arg(IMAGE_SUFFIXES, allow_empty=True),
+                    default="hil_run_fig8.png", help="Fig. 8 output ('' = none)")
+    ap.add_argument("--log", type=out_path_arg(), default=None,
+                    help="LCM log file (default in the work dir)")
+    ap.add_argument("--workdir", type=dir_arg(), default=None, help="keep configs and logs here")
+    ap.add_argument("--lcm-port", type=int_arg(1024, 65535), default=7667)
+    ap.add_argument("--telemetry-rate", type=float_arg(0.1, 2000.0, "Hz"), default=100.0)
     ap.add_argument("--no-rt", action="store_true", help="realtime: skip SCHED_FIFO etc.")
-    ap.add_argument("--sim-cpu", type=int, default=0, help="realtime: pin the fake robot (-1 = no)")
-    ap.add_argument("--sim-fifo", type=int, default=70,
+    ap.add_argument("--sim-cpu", type=int_arg(-1, 4095), default=0,
+                    help="realtime: pin the fake robot (-1 = no)")
+    ap.add_argument("--sim-fifo", type=int_arg(0, 99), default=70,
                     help="realtime: SCHED_FIFO priority of the fake robot (0 = no; the "
                     "controller runs at 80)")
-    ap.add_argument("--timeout", type=float, default=300.0, help="overall bound (s)")
+    ap.add_argument("--timeout", type=float_arg(1.0, 3600.0, "s"), default=300.0,
+                    help="overall bound (s)")
     ap.add_argument("--quiet", action="store_true", help="do not echo the children's lines")
     ap.add_argument("--json", action="store_true", help="last stdout line is one JSON object")
     return ap
 
 
-def _check(a: argparse.Namespace) -> None:
-    if not 1 <= a.steps <= 200:
-        raise SystemExit(f"--steps must be in 1..200, got {a.steps}")
-    if a.push_impulse and not (0 < a.push_impulse <= 200):
-        raise SystemExit(f"--push-impulse must be in (0, 200] Ns, got {a.push_impulse}")
+def _check(ap: argparse.ArgumentParser, a: argparse.Namespace) -> None:
+    """Checks across options (each option's own range is its argparse type); exit 2."""
     if a.push_impulse and a.push_when == "walk" and not a.push_after_steps < a.steps:
-        raise SystemExit(f"--push-after-steps ({a.push_after_steps}) must be < --steps ({a.steps})")
-    if not 1.0 <= a.timeout <= 3600:
-        raise SystemExit(f"--timeout must be in 1..3600 s, got {a.timeout}")
-    if not 1024 <= a.lcm_port <= 65535:
-        raise SystemExit(f"--lcm-port must be in 1024..65535, got {a.lcm_port}")
+        ap.error(f"--push-after-steps: must be < --steps ({a.steps}), got {a.push_after_steps}")
+
+
+class Interrupted(Exception):
+    """SIGTERM while running: unwinds like Ctrl-C so every child is stopped and reaped."""
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    a = build_parser().parse_args(argv)
-    _check(a)
+    ap = build_parser()
+    a = ap.parse_args(argv)
+    _check(ap, a)
     if not netns.inside():
         # re-execute inside a private namespace (exec: signals and status pass through)
         return netns.exec_inside([sys.executable, "-m", "hil.hil_run", *argv], "hil run")
+
+    def on_term(signum, frame):
+        raise Interrupted(signal.Signals(signum).name)
+
+    old = signal.signal(signal.SIGTERM, on_term)
     try:
         res = run(a)
     except RunError as e:
         print(f"hil run: error: {e}", file=sys.stderr)
         if a.json:
             print(json.dumps({"ok": False, "error": str(e)}))
-        return 1
+        return EXIT_FAILED
+    except (KeyboardInterrupt, Interrupted) as e:
+        print(f"hil run: interrupted ({e or 'SIGINT'}); the children were stopped", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    finally:
+        signal.signal(signal.SIGTERM, old)
     print_summary(res)
     if a.json:
         print(json.dumps(res, separators=(",", ":")))
-    return 0
+    return EXIT_OK
 
 
 def child_env(url: str) -> dict:
@@ -391,7 +420,7 @@ def run(a: argparse.Namespace) -> dict:
         ctl.stop()
         info["controller_rc"] = rc
         info["controller"] = ctl.last_json()
-        if rc != 0 or info["controller"] is None:
+        if rc not in CONTROLLER_DONE or info["controller"] is None:
             raise RunError(f"controller exited with {rc}: {ctl.tail(12)}")
         sim_c.stop(signal.SIGTERM, remaining(20.0))
         info["sim"] = sim_c.last_json()

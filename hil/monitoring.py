@@ -14,6 +14,13 @@ a unique token on :data:`~lcmtypes.channels.LOG_SYNC` until the token is seen
 in the log file. Done once after start (the logger is subscribed) and once
 before stop (everything published earlier on the same host has been written),
 it makes recordings complete without sleeping for a guessed time.
+
+No orphan: the logger gets SIGTERM when the process (thread) that started it dies,
+even by SIGKILL (parent-death signal, ``hil.netns.die_with_parent``); it closes its
+file then, and a file cut short reads back to its last complete event.
+
+``hil log`` exit status: 0 recorded (stopped by SIGINT/SIGTERM or ``--duration``),
+1 the logger failed (not found, exited, no sync), 2 bad arguments.
 """
 from __future__ import annotations
 
@@ -29,6 +36,9 @@ from collections import Counter
 from pathlib import Path
 from typing import Sequence
 
+from hil.config import (IMAGE_SUFFIXES, ArgParser, ConfigError, check_lcm_url, dir_arg,
+                        float_arg, out_path_arg, regex_arg)
+from hil.netns import die_with_parent
 from lcmtypes import channels
 from lcmtypes.tools import ToolNotFound, find_tool
 
@@ -122,7 +132,8 @@ class LcmLogger:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.proc = subprocess.Popen(self.command(), stdin=subprocess.DEVNULL,
                                      stdout=subprocess.DEVNULL if self.quiet else None,
-                                     start_new_session=True)
+                                     start_new_session=True,
+                                     preexec_fn=die_with_parent(signal.SIGTERM))
         return self
 
     @property
@@ -182,25 +193,60 @@ def log_summary(path: str | os.PathLike) -> Counter:
 
 
 # ---------------------------------------------------------------- hil log
+# The recorder and lcm-spy send (sync tokens) or listen on the robot's LAN at most:
+# ttl 1, as controller_process_robot.toml allows; nothing routes farther.
+TOOL_MAX_TTL = 1
+
+
+def _url_arg(recordable: bool):
+    """argparse type: an LCM URL the tools may use (``recordable``: another process
+    can hear it, i.e. not memq://)."""
+    def conv(s: str) -> str:
+        try:
+            check_lcm_url(s, TOOL_MAX_TTL, "URL")
+        except ConfigError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+        if recordable and s.startswith("memq"):
+            raise argparse.ArgumentTypeError(f"{s!r} is in-process only: lcm-logger is another "
+                                             "process, record a udpm:// URL")
+        return s
+    conv.__name__ = "URL"
+    return conv
+
+
+def _resolved_url(ap: argparse.ArgumentParser, url: str | None, recordable: bool) -> str:
+    """``--url`` or, without it, $LCM_DEFAULT_URL / the default, checked the same way."""
+    if url is not None:
+        return url
+    resolved = channels.resolve_url(None)
+    try:
+        return _url_arg(recordable)(resolved)
+    except argparse.ArgumentTypeError as e:
+        ap.error(f"--url not given, and $LCM_DEFAULT_URL: {e}")
+        raise  # pragma: no cover - ap.error exits
+
+
 def log_main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="hil log", description="Record an LCM run to a log file "
-                                 "(the wheel's lcm-logger), optionally plot it (Fig. 8).")
-    ap.add_argument("-o", "--output", default=None,
+    ap = ArgParser(prog="hil log", description="Record an LCM run to a log file "
+                   "(the wheel's lcm-logger), optionally plot it (Fig. 8).")
+    ap.add_argument("-o", "--output", type=out_path_arg(), default=None,
                     help="log file (default hil-YYYYmmdd-HHMMSS.lcmlog)")
-    ap.add_argument("--url", default=None, help=f"LCM URL (default {channels.DEFAULT_HIL_URL}, "
-                    "or $LCM_DEFAULT_URL)")
-    ap.add_argument("--channel", default=".*", help="channel regex to record (default all)")
-    ap.add_argument("--duration", type=float, default=None,
+    ap.add_argument("--url", type=_url_arg(True), default=None,
+                    help=f"LCM URL (default {channels.DEFAULT_HIL_URL}, or $LCM_DEFAULT_URL)")
+    ap.add_argument("--channel", type=regex_arg, default=".*",
+                    help="channel regex to record (default all)")
+    ap.add_argument("--duration", type=float_arg(0.0, 1e7, "s", lo_open=True), default=None,
                     help="stop after this many seconds (default: until SIGINT/SIGTERM)")
     ap.add_argument("--no-force", action="store_true", help="refuse to overwrite the file")
-    ap.add_argument("--plot", default=None, metavar="PNG", help="plot the log when done")
-    ap.add_argument("--sync-timeout", type=float, default=5.0,
+    ap.add_argument("--plot", type=out_path_arg(IMAGE_SUFFIXES), default=None, metavar="PNG",
+                    help="plot the log when done")
+    ap.add_argument("--sync-timeout", type=float_arg(0.0, 600.0, "s", lo_open=True), default=5.0,
                     help="seconds to wait for the logger to record the sync token")
     args = ap.parse_args(argv)
+    url = _resolved_url(ap, args.url, True)
 
     import lcm
     out = Path(args.output or time.strftime("hil-%Y%m%d-%H%M%S.lcmlog"))
-    url = channels.resolve_url(args.url)
     stop = threading.Event()
     old = {}
 
@@ -259,16 +305,17 @@ def spy_command(url: str | None = None, cache_dir: str | None = None) -> tuple[l
 
 
 def spy_main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="hil spy",
-                                 description="lcm-spy with the hubo_lcm types on CLASSPATH.")
-    ap.add_argument("--url", default=None, help=f"LCM URL (default {channels.DEFAULT_HIL_URL}, "
-                    "or $LCM_DEFAULT_URL)")
-    ap.add_argument("--cache-dir", default=None, help="where the types jar is cached")
+    ap = ArgParser(prog="hil spy", description="lcm-spy with the hubo_lcm types on CLASSPATH.")
+    ap.add_argument("--url", type=_url_arg(True), default=None,
+                    help=f"LCM URL (default {channels.DEFAULT_HIL_URL}, or $LCM_DEFAULT_URL)")
+    ap.add_argument("--cache-dir", type=dir_arg(), default=None,
+                    help="where the types jar is cached")
     ap.add_argument("--print-command", action="store_true",
                     help="build the jar, print the command and CLASSPATH, do not launch")
     args = ap.parse_args(argv)
+    url = _resolved_url(ap, args.url, True)
     try:
-        cmd, env = spy_command(args.url, args.cache_dir)
+        cmd, env = spy_command(url, args.cache_dir)
     except (ToolNotFound, RuntimeError, subprocess.TimeoutExpired) as e:
         print(f"hil spy: error: {e}", file=sys.stderr)
         return 1
@@ -281,7 +328,7 @@ def spy_main(argv: Sequence[str] | None = None) -> int:
               "`ssh -X`, or record with `hil log` and plot with `hil plot`", file=sys.stderr)
         return 1
     try:
-        return subprocess.call(cmd, env=env)
+        return subprocess.call(cmd, env=env, preexec_fn=die_with_parent(signal.SIGTERM))
     except KeyboardInterrupt:
         return 130
 

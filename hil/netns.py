@@ -11,20 +11,53 @@ namespace has its own). The command replaces this
 process (exec), so signals reach it directly and its exit status is ours.
 
 Exit status 126 with a one-line reason when the namespace cannot be made (unshare
-or ip missing, user namespaces disabled, seccomp in a container, ...).
-``HIL_NETNS=1`` is set inside.
+or ip missing, user namespaces disabled, seccomp in a container, ...), 2 for a
+usage error. ``HIL_NETNS=1`` is set inside.
+
+`die_with_parent` is the ``preexec_fn`` the project's launchers give their child
+processes so none outlives its parent.
 """
 from __future__ import annotations
 
+import ctypes
 import os
 import shutil
+import signal
 import subprocess
 import sys
-from typing import Sequence
+from typing import Callable, Sequence
 
 SETUP = "ip link set lo up multicast on && ip route add 224.0.0.0/4 dev lo"
 ENV_FLAG = "HIL_NETNS"
 EXIT_UNAVAILABLE = 126
+
+
+PR_SET_PDEATHSIG = 1     # <linux/prctl.h>
+
+
+def die_with_parent(sig: int = signal.SIGTERM) -> Callable[[], None] | None:
+    """A ``preexec_fn`` for ``subprocess.Popen``: the child receives ``sig`` when its
+    parent dies, also by SIGKILL (Linux ``prctl(PR_SET_PDEATHSIG)``; it survives the
+    exec). Without it a killed launcher leaves its children running: an lcm-logger
+    recording forever, a fake robot holding its ports. The "parent" is the *thread*
+    that starts the child, so start children from a thread that lives as long as they
+    should. None (no preexec_fn) where prctl is not available.
+
+    The child checks that its parent is still the one that forked it: had the parent
+    died between the fork and the prctl, the signal would never come."""
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl     # resolved before the fork
+    except (OSError, AttributeError):
+        return None
+    parent = os.getpid()
+    args = (ctypes.c_int(PR_SET_PDEATHSIG), ctypes.c_ulong(int(sig)), ctypes.c_ulong(0),
+            ctypes.c_ulong(0), ctypes.c_ulong(0))
+
+    def preexec() -> None:
+        prctl(*args)
+        if os.getppid() != parent:
+            os.kill(os.getpid(), sig)
+    return preexec
 
 
 def inside() -> bool:
@@ -94,6 +127,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args or args[0] in ("-h", "--help"):
         print("usage: hil netns -- CMD [ARGS...]\n\n" + __doc__.split("\n\n", 1)[1].strip())
         return 0 if args else 2
+    if args[0].startswith("-") or not args[0].strip():
+        # an option of ours that does not exist, not a command: CMD is never an option
+        print(f"usage: hil netns -- CMD [ARGS...]\nhil netns: error: {args[0] or repr(args[0])}: "
+              "unknown option (the command follows --)", file=sys.stderr)
+        return 2
     return exec_inside(args, "hil netns")
 
 

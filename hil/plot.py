@@ -12,7 +12,6 @@ it is safe in headless processes and threads.
 """
 from __future__ import annotations
 
-import argparse
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -216,20 +215,29 @@ def series_from_log(path: str | Path, channel: str | None = None) -> Fig8Series:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="hil plot",
-                                 description="Plot a Fig. 8-style figure from an LCM log.")
-    ap.add_argument("logfile", help="LCM log file (from `hil log` / lcm-logger)")
-    ap.add_argument("-o", "--output", default=None, help="output image (default LOGFILE.png)")
-    ap.add_argument("--title", default=None)
-    ap.add_argument("--channel", default=None,
+    from hil.config import IMAGE_SUFFIXES, ArgParser, float_arg, out_path_arg, path_arg, text_arg
+    ap = ArgParser(prog="hil plot", description="Plot a Fig. 8-style figure from an LCM log "
+                   "(exit status 0 written, 2 bad arguments or an unreadable log).")
+    ap.add_argument("logfile", type=path_arg("file"),
+                    help="LCM log file (from `hil log` / lcm-logger)")
+    ap.add_argument("-o", "--output", type=out_path_arg(IMAGE_SUFFIXES), default=None,
+                    help="output image (default LOGFILE.png)")
+    ap.add_argument("--title", type=text_arg(200), default=None)
+    ap.add_argument("--channel", type=text_arg(200), default=None,
                     help="only telemetry on this channel (default: any channel)")
-    ap.add_argument("--t0", type=float, default=None, help="start time [s]")
-    ap.add_argument("--t1", type=float, default=None, help="end time [s]")
+    ap.add_argument("--t0", type=float_arg(0.0, 1e7, "s"), default=None, help="start time [s]")
+    ap.add_argument("--t1", type=float_arg(0.0, 1e7, "s"), default=None, help="end time [s]")
     args = ap.parse_args(argv)
+    if args.t0 is not None and args.t1 is not None and not args.t1 > args.t0:
+        ap.error(f"--t1: must be > --t0 ({args.t0:g}), got {args.t1:g}")
     try:
         s = series_from_log(args.logfile, channel=args.channel)
         if args.t0 is not None or args.t1 is not None:
+            whole = s
             s = s.window(args.t0, args.t1)
+            if not len(s):
+                raise ValueError(f"--t0/--t1: no telemetry between {args.t0} and {args.t1} s "
+                                 f"(the log has t = {whole.t[0]:.3f} .. {whole.t[-1]:.3f} s)")
         out = Path(args.output) if args.output else Path(args.logfile).with_suffix(".png")
         title = args.title or f"Fig. 8: {Path(args.logfile).name}"
         plot_fig8(s, out, title=title)

@@ -7,13 +7,19 @@
 ``~/.cache``), named by a hash of the .lcm sources, the lcm version and the javac
 version, so an unchanged tree never rebuilds and a changed one never reuses a
 stale jar. lcm-spy finds the types by scanning the jars on ``CLASSPATH``.
+
+Each build step (lcm-gen, javac, jar) is a child that dies with this process
+(parent-death signal SIGKILL: a half-built jar is never used, the cache entry is
+written atomically) and is reaped, also on a timeout.
 """
 from __future__ import annotations
 
 import argparse
+import ctypes
 import hashlib
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -49,8 +55,29 @@ def _java_tool(name: str) -> str:
     return exe
 
 
+def _die_with_parent():
+    """preexec_fn: SIGKILL the child when this process dies (Linux prctl
+    PR_SET_PDEATHSIG; lcmtypes does not import hil/, so hil.netns.die_with_parent's
+    twin). None where prctl is not available."""
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    parent = os.getpid()
+    args = (ctypes.c_int(1), ctypes.c_ulong(int(signal.SIGKILL)), ctypes.c_ulong(0),
+            ctypes.c_ulong(0), ctypes.c_ulong(0))        # PR_SET_PDEATHSIG = 1
+
+    def preexec() -> None:
+        prctl(*args)
+        if os.getppid() != parent:         # the parent died before the prctl
+            os.kill(os.getpid(), signal.SIGKILL)
+    return preexec
+
+
 def _run(cmd: list[str], what: str) -> str:
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=STEP_TIMEOUT_S)
+    # subprocess.run kills and reaps the child on the timeout
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=STEP_TIMEOUT_S,
+                         stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent())
     if res.returncode != 0:
         raise RuntimeError(f"{what} failed ({res.returncode}): {' '.join(cmd)}\n"
                            f"{res.stdout}{res.stderr}")
@@ -105,14 +132,23 @@ def build_jar(cache_dir: str | os.PathLike | None = None, force: bool = False) -
     return out
 
 
+def _cache_dir_arg(s: str) -> str:
+    if not s.strip():
+        raise argparse.ArgumentTypeError("must be a directory name, got ''")
+    if Path(s).exists() and not Path(s).is_dir():
+        raise argparse.ArgumentTypeError(f"{s!r} exists and is not a directory")
+    return s
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="lcmtypes.java_jar", description=__doc__.splitlines()[0])
-    ap.add_argument("--cache-dir", default=None, help=f"default {default_cache_dir()}")
+    ap.add_argument("--cache-dir", type=_cache_dir_arg, default=None,
+                    help=f"default {default_cache_dir()}")
     ap.add_argument("--force", action="store_true", help="rebuild even if cached")
     args = ap.parse_args(argv)
     try:
         print(build_jar(args.cache_dir, force=args.force))
-    except (ToolNotFound, RuntimeError) as e:
+    except (ToolNotFound, RuntimeError, OSError, subprocess.TimeoutExpired) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     return 0

@@ -169,8 +169,19 @@ def test_log_main_fails_clearly_when_the_file_exists(tmp_path, capsys):
 
 
 def test_log_main_refuses_memq(tmp_path, capsys):
-    assert monitoring.log_main(["-o", str(tmp_path / "m.lcmlog"), "--url", "memq://"]) == 1
-    assert "in-process only" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        monitoring.log_main(["-o", str(tmp_path / "m.lcmlog"), "--url", "memq://"])
+    assert e.value.code == 2
+    assert "--url: 'memq://' is in-process only" in capsys.readouterr().err
+
+
+def test_log_main_refuses_memq_from_the_environment(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("LCM_DEFAULT_URL", "memq://")
+    with pytest.raises(SystemExit) as e:
+        monitoring.log_main(["-o", str(tmp_path / "m.lcmlog")])
+    assert e.value.code == 2
+    assert "--url not given, and $LCM_DEFAULT_URL: 'memq://' is in-process only" in \
+        capsys.readouterr().err
 
 
 needs_jdk = pytest.mark.skipif(shutil.which("javac") is None or shutil.which("jar") is None,

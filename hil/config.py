@@ -231,7 +231,10 @@ def check_lcm_url(url: str, max_ttl: int, what: str = "lcm.url") -> str:
     if scheme not in LCM_SCHEMES:
         raise ConfigError(f"{what} = {url!r}: not an LCM URL (scheme one of "
                           f"{', '.join(LCM_SCHEMES)})")
-    ttl = url_ttl(url)
+    try:
+        ttl = url_ttl(url)
+    except ConfigError as e:
+        raise ConfigError(f"{what} = {url!r}: {str(e).split(': ', 1)[1]}") from None
     if not 0 <= ttl <= 255:
         raise ConfigError(f"{what} = {url!r}: ttl = {ttl} is outside [0, 255]")
     if ttl > max_ttl:

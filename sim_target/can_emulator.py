@@ -216,6 +216,7 @@ class EmulatorStats:
     syncs_ignored: int = 0           # SYNCs that did not continue the sequence
     syncs_ignored_by_bus: dict = field(default_factory=dict)
     resyncs: int = 0                 # new SYNC sequences taken up (restart, total loss)
+    frames_unsynced: int = 0         # ... frames from before the SYNC taken up: dropped
     commands_mismatched: int = 0     # MOTOR_CMD counter != SYNC counter mod 16: ignored
     commands_conflicting: int = 0    # a second, different MOTOR_CMD with the period's counter
     events_mismatched: int = 0       # MOTOR_MODE / CLEAR_FAULT / FT_TARE counter != SYNC's
@@ -233,7 +234,8 @@ CONFLICT_EVIDENCE = 3      # mismatched command counters on one driver ...
 CONFLICT_WINDOW = 64       # ... within this many SYNC periods of its bus latch BUS_CONFLICT
 SYNC_CONFLICT_EVENTS = 2   # SYNC periods with another sequence's SYNCs, within the window
 RESYNC_SYNCS = 2           # consecutive counters of a new sequence on every bus to take it up
-LOSS_GAP = 4               # a SYNC this little ahead of its bus's last may be loss: not evidence
+LOSS_GAP = 4               # a command counter this little ahead of its bus's SYNC: lost SYNCs
+FORWARD = 64               # a SYNC this far ahead of the sequence follows lost SYNCs
 MAX_INBOX = 256            # lock-step: frames kept per bus until its next SYNC (the host sends ~11)
 
 # ----------------------------------------------------------------- devices
@@ -284,7 +286,8 @@ class EmulatedMotor:
             return
         if sync != -1 and (sync is None or v.counter != sync & 0xF):
             self.stats.commands_mismatched += 1
-            self._mismatch(period)
+            if sync is None or not 1 <= (v.counter - sync) & 0xF <= LOSS_GAP:
+                self._mismatch(period)        # not explained by lost SYNCs
             return
         self.last_counter = v.counter
         self.cmd = v
@@ -299,7 +302,7 @@ class EmulatedMotor:
         ``period`` (``counter`` None: not checked, for direct calls)."""
         if counter is not None and counter != sync:
             self.stats.events_mismatched += 1
-            self._mismatch(period)
+            self._mismatch_event(counter, period, sync)
             return
         if mode not in (0, 1, 2):
             self.stats.malformed += 1
@@ -322,7 +325,7 @@ class EmulatedMotor:
                  sync: int | None = None) -> None:
         if counter is not None and counter != sync:
             self.stats.events_mismatched += 1
-            self._mismatch(period)
+            self._mismatch_event(counter, period, sync)
             return
         if counter is not None and period == self.estop_period:
             self.stats.clears_refused += 1    # the e-stop holds for its SYNC period
@@ -339,6 +342,12 @@ class EmulatedMotor:
         self.mode = int(JointMode.DAMPING)
         self.status_due = True
         self.estop_period = period
+
+    def _mismatch_event(self, counter: int, period: int, sync: int | None) -> None:
+        """A MOTOR_MODE / CLEAR_FAULT with another counter than the bus's SYNC: not
+        acted on; evidence unless lost SYNCs explain it (a little ahead)."""
+        if sync is None or not 1 <= (counter - sync) & 0xFF <= LOSS_GAP:
+            self._mismatch(period)
 
     def _mismatch(self, period: int) -> None:
         ev = self.evidence
@@ -444,7 +453,8 @@ class _BusSide:
     evidence: int = 0                # SYNCs of another sequence since the last one taken
     interleaved: deque = field(default_factory=lambda: deque(maxlen=SYNC_CONFLICT_EVENTS))
     cand: int | None = None          # the last SYNC not taken (a new sequence?) ...
-    cand_run: int = 0                # ... and how many consecutive counters end with it
+    cand_run: int = 0                # ... how many consecutive counters end with it ...
+    cand_mark: int = 0               # ... and the inbox frames received before it
     rejected: dict = field(default_factory=dict)   # reason -> frames dropped
     outbox: list[tuple[int, bytes]] = field(default_factory=list)  # lockstep late reply
     outbox_counter: int | None = None
@@ -635,16 +645,15 @@ class CanEmulator:
         return did
 
     def _ahead(self, side: _BusSide, msg: Frame) -> bool:
-        """Lock-step: ``msg`` is a SYNC for a later tick on a bus that already has the
-        pending SYNC (its queue ran ahead of the other buses')."""
-        if (not self._lockstep or self._pending_counter is None
-                or msg[0] != p.SYNC_ID or msg[2] & F_ERROR
-                or side.last_sync != self._pending_counter):
+        """Lock-step: ``msg`` is a SYNC 2..``FORWARD`` counters after the last step:
+        its bus lost the SYNCs before it, or its queue ran ahead of the other buses'
+        (a backlog after a stall). The bus waits there, unread, until the steps before
+        it are done, and counts as ready for them (``_maybe_step``)."""
+        if (not self._lockstep or msg[0] != p.SYNC_ID or msg[2] & F_ERROR
+                or len(msg[1]) != p.SYNC.dlc):
             return False
-        try:
-            return codec.decode_sync(msg[1]).counter != self._pending_counter
-        except codec.FrameError:
-            return False
+        nxt = self._next_sync()
+        return nxt is not None and 1 <= (msg[1][0] - nxt) & 0xFF < FORWARD
 
     def _on_frame(self, side: _BusSide, msg: Frame) -> None:
         """One received frame (checked by the transport). Every frame lands in one
@@ -660,7 +669,8 @@ class CanEmulator:
             self.stats.feedback_ignored += 1  # own feedback echo / other devices
             return
         if self._ahead(side, msg):
-            side.held = msg               # read on once the pending step is done
+            side.held = msg               # read on once the steps before it are done
+            self._maybe_step()
             return
         self.stats.frames_in += 1
         if arb == p.SYNC_ID:
@@ -737,34 +747,45 @@ class CanEmulator:
                 il.clear()
                 for m in side.motors:
                     m.latch_conflict()
-        side.cand, side.cand_run = None, 0
+        side.cand, side.cand_run, side.cand_mark = None, 0, 0
         side.sync_count += 1
         side.last_sync = counter
 
     def _ignore_sync(self, side: _BusSide, counter: int) -> bool:
-        """A SYNC that does not continue the sequence: counted, and evidence of a
-        second sequence unless it is a little ahead of the bus's last (SYNCs lost).
+        """A SYNC that does not continue the sequence (a repeat, or a counter that is
+        neither next nor a little ahead): counted, evidence of a second sequence.
         Returns True when every bus has now seen ``RESYNC_SYNCS`` consecutive counters
         ending with ``counter``: the devices take up that sequence."""
         self.stats.syncs_ignored += 1
         self.stats.syncs_ignored_by_bus[side.name] += 1
-        last = side.last_sync
-        if last is None or not 1 <= (counter - last) & 0xFF <= LOSS_GAP:
-            side.evidence += 1
+        side.evidence += 1
         if side.cand is not None and counter == (side.cand + 1) & 0xFF:
             side.cand_run += 1
         else:
             side.cand_run = 1
         side.cand = counter
+        side.cand_mark = len(side.inbox)
         return all(sd.cand == counter and sd.cand_run >= RESYNC_SYNCS for sd in self.sides)
 
     def _resync(self, counter: int) -> None:
         """Take up a new SYNC sequence on every bus (the host restarted, or every bus
-        lost SYNCs): not an interleave."""
+        lost SYNCs): not an interleave. Lock-step: the frames that came after the
+        taken SYNC stay for the next period; the ones before it belong to no SYNC the
+        devices took and are dropped (``frames_unsynced``), except an e-stop."""
         self.stats.resyncs += 1
         for sd in self.sides:
+            before, sd.inbox = sd.inbox[:sd.cand_mark], sd.inbox[sd.cand_mark:]
+            for kind, _ in before:
+                if kind == "estop":
+                    for m in sd.motors:
+                        m.on_estop(sd.sync_count)
+                else:
+                    self.stats.frames_unsynced += 1
+            sd.inbox_estop = any(kind == "estop" for kind, _ in sd.inbox)
             sd.evidence = 0
-            self._take_sync(sd, counter)
+            sd.cand, sd.cand_run, sd.cand_mark = None, 0, 0
+            sd.sync_count += 1
+            sd.last_sync = counter
 
     def _on_sync(self, side: _BusSide, counter: int) -> None:
         if counter == side.last_sync:         # a repeat: another sender, or a copy
@@ -778,50 +799,67 @@ class CanEmulator:
             self._take_sync(side, counter)
             self._send_outbox(side)
             return
-        pending = self._pending_counter
-        if pending is not None and counter == (pending + 1) & 0xFF:
-            self.stats.gather_timeouts += 1   # this bus lost the pending SYNC: step it
-            self._step()
-            pending = None
-        if pending is not None:
-            if counter != pending:
-                if self._ignore_sync(side, counter):
-                    self._pending_counter = None
-                    self._resync(counter)
-                    self._gathered(counter)
-                return
-        elif self._stepped is not None and counter != (self._stepped + 1) & 0xFF:
-            if self._ignore_sync(side, counter):
-                self._resync(counter)
-                self._gathered(counter)
+        nxt = self._next_sync()
+        if nxt is None or counter == nxt:
+            self._take_sync(side, counter)
+            if self._pending_counter is None:
+                self._pending_counter = counter
+                self._pending_since = self._wall()
+            self._maybe_step()
             return
-        self._take_sync(side, counter)
-        self._gathered(counter)
-
-    def _gathered(self, counter: int) -> None:
-        """Lock-step: a bus took SYNC ``counter``; step once every bus has it."""
-        if self._pending_counter is None:
+        if self._ignore_sync(side, counter):
+            self._pending_counter = None
+            self._resync(counter)
+            self._stepped = (counter - 1) & 0xFF
             self._pending_counter = counter
-            self._pending_since = self._wall()
-        if all(s.last_sync == counter for s in self.sides):
+            self._maybe_step()
+
+    def _next_sync(self) -> int | None:
+        """Lock-step: the counter of the next step (None before the first SYNC)."""
+        if self._stepped is None:
+            return self._pending_counter
+        return (self._stepped + 1) & 0xFF
+
+    def _maybe_step(self) -> None:
+        """Lock-step: step once every bus is ready for the next counter -- it took
+        that SYNC, or it waits at a SYNC ahead of it (lost SYNCs) -- and at least one
+        took it (so SYNCs ahead on every bus, which a sender on one bus cannot make,
+        are the only way to skip counters: then the sequence goes on at the nearest)."""
+        nxt = self._next_sync()
+        if nxt is None:
+            return
+        took = False
+        for sd in self.sides:
+            if sd.last_sync == nxt:
+                took = True
+            elif sd.held is None or sd.held[1][0] == nxt:
+                return           # nothing for it yet, or its SYNC is waiting to be read
+        if took:
+            if any(sd.last_sync != nxt for sd in self.sides):
+                self.stats.gather_timeouts += 1   # a SYNC lost on some bus
+            self._pending_counter = nxt
             self._step()
+            return
+        gaps = [(sd.held[1][0] - nxt) & 0xFF for sd in self.sides]
+        self.stats.resyncs += 1                # every bus lost SYNCs: skip to the nearest
+        self._stepped = (nxt + min(gaps) - 1) & 0xFF
+        self._pending_counter = None
 
     def _on_sync_realtime(self, side: _BusSide, counter: int) -> None:
-        """Real time: a SYNC of the next counter samples every device; the same
-        counter on another bus gets that sample; anything else is ignored (or, on every
-        bus consecutively, a new sequence)."""
-        last = self._pending_counter
-        if last is not None and counter != last and counter != (last + 1) & 0xFF:
+        """Real time: a SYNC that continues its bus's sequence (the next counter, or a
+        few ahead after lost ones) samples every device if it is a new counter, and
+        the bus replies; anything else is ignored (or, on every bus consecutively, a
+        new sequence)."""
+        last = side.last_sync
+        if last is not None and not 1 <= (counter - last) & 0xFF <= FORWARD:
             if self._ignore_sync(side, counter):
+                self._resync(counter)
                 self._take_sample(counter)
                 for sd in self.sides:
-                    sd.evidence = 0
-                    self._take_sync(sd, counter)
                     self._reply(sd, counter)
-                self.stats.resyncs += 1
             return
         self._take_sync(side, counter)
-        if counter != last:
+        if counter != self._pending_counter:
             self._take_sample(counter)
         self._reply(side, counter)
 

@@ -372,7 +372,11 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
-    print(json.dumps(stats, separators=(",", ":")), flush=True)
+    try:
+        print(json.dumps(stats, separators=(",", ":")), flush=True)
+    except BrokenPipeError:
+        # whoever read our output is gone (a killed launcher): the stop itself was clean
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     return EXIT_INTERRUPTED if stopping["signal"] == signal.SIGINT else EXIT_OK
 
 

@@ -311,10 +311,11 @@ def resolve_plant(name: str) -> Callable[..., Any]:
 
 
 def run(cfg: SimCanConfig, should_stop: Callable[[], bool] = lambda: False,
-        out=sys.stdout, factory: Callable[..., Any] | None = None) -> dict[str, Any]:
+        out=None, factory: Callable[..., Any] | None = None) -> dict[str, Any]:
     """Build plant + emulator, serve until done; returns the emulator statistics.
     ``factory`` (in-process callers only, e.g. tests with a stand-in plant) replaces
-    the configured plant's."""
+    the configured plant's. ``out``: where the "ready" line goes (default stdout)."""
+    out = out or sys.stdout
     plant = (factory or resolve_plant(cfg.plant))(**cfg.plant_args)
     emu = CanEmulator(plant, cfg.buses, cfg.emulator)
     try:

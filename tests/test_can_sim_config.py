@@ -4,6 +4,8 @@ from __future__ import annotations
 import copy
 import dataclasses
 import io
+import json
+import signal
 import threading
 import tomllib
 import uuid
@@ -145,3 +147,66 @@ def test_run_serves_lockstep_in_a_thread_until_max_steps():
         host.close()
     assert not th.is_alive()
     assert result["steps"] == 40 and fresh >= 35
+
+
+# ---------------------------------------------------------------- hil sim exit codes
+def _virtual_sim_config(tmp_path: Path) -> Path:
+    """sim_can.toml on python-can ``virtual`` buses (unique channels): in-process, no
+    traffic leaves this process."""
+    from hil.hil_run import toml_dumps
+    buses = tomllib.load(open(ROOT / "config" / "buses.toml", "rb"))
+    tag = uuid.uuid4().hex
+    for b in buses["bus"]:
+        b.update(interface="virtual", channel=f"simexit-{tag}-{b['name']}")
+        b.pop("port"), b.pop("hop_limit")
+    (tmp_path / "buses.toml").write_text(toml_dumps(buses))
+    sim = raw()
+    sim["buses"] = "buses.toml"
+    (tmp_path / "sim.toml").write_text(toml_dumps(sim, inline={"args"}))
+    return tmp_path / "sim.toml"
+
+
+def test_exit_0_after_a_clean_stop_with_the_statistics_last(tmp_path, capsys):
+    cfg = _virtual_sim_config(tmp_path)
+    assert hil_sim.main(["--config", str(cfg), "--idle-timeout", "0.05"]) == hil_sim.EXIT_OK
+    out = capsys.readouterr().out.strip().splitlines()
+    assert out[0].startswith("hil sim: ready clock=lockstep")
+    assert json.loads(out[-1])["steps"] == 0
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, hil_sim.EXIT_INTERRUPTED),
+                                       (signal.SIGTERM, hil_sim.EXIT_OK)])
+def test_exit_130_when_interrupted_0_when_asked_to_stop(tmp_path, monkeypatch, capsys, sig, code):
+    seen = {}
+
+    def serve(cfg, should_stop, out=None, factory=None):
+        signal.raise_signal(sig)            # delivered to main's handler, as from a shell
+        seen["stop"] = should_stop()
+        return {"steps": 0}
+
+    monkeypatch.setattr(hil_sim, "run", serve)
+    assert hil_sim.main(["--config", str(_virtual_sim_config(tmp_path))]) == code
+    assert seen["stop"] is True
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # restored
+
+
+def test_exit_1_on_an_error_while_running_naming_it(tmp_path, monkeypatch, capsys):
+    def serve(*a, **k):
+        raise OSError(19, "No such device")
+
+    monkeypatch.setattr(hil_sim, "run", serve)
+    assert hil_sim.main(["--config", str(_virtual_sim_config(tmp_path))]) == hil_sim.EXIT_ERROR
+    err = capsys.readouterr().err
+    assert "hil sim: error: OSError: [Errno 19] No such device (at test_can_sim_config.py:" in err
+    assert "Traceback" not in err
+
+
+def test_exit_2_on_bad_arguments_or_config(tmp_path, capsys):
+    bad = tmp_path / "sim.toml"
+    bad.write_text('buses = "buses.toml"\n[noise]\nq_rad = nan\n')
+    (tmp_path / "buses.toml").write_text((ROOT / "config" / "buses.toml").read_text())
+    assert hil_sim.main(["--config", str(bad)]) == hil_sim.EXIT_USAGE
+    assert "noise.q_rad must be a finite number, got nan" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        hil_sim.main(["--idle-timeout", "nan"])
+    assert e.value.code == hil_sim.EXIT_USAGE

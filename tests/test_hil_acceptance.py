@@ -295,6 +295,7 @@ class Operator:
         self.sim_client = CommandClient(self.lc, kind="sim")
         self.sim_acks = MessageCollector(self.lc, channels.SIM_ACK)   # anyone's
         self.statuses: list = []          # every ControllerStatus received, in order
+        self.holding = False              # this operator holds the lease
 
     def _collect(self) -> None:
         if self._status.messages:
@@ -348,11 +349,28 @@ class Operator:
         return self.wait(lambda s: s.state == state, timeout_s, f"state {state}")
 
     def send(self, kind: str, **kw):
+        """Send like an operator: the lease is taken (and kept alive by heartbeats)
+        before the first command that needs it."""
         from lcmtypes.messages import OperatorCommand, OperatorCommandKind
+        if kind != "estop" and not self.holding:
+            ack = self.client.take(timeout_s=2.0, retries=2)
+            if not ack.accepted:
+                raise PhaseError(f"take refused: {ack.reason}")
+            self.client.start_heartbeat(0.1)
+            self.holding = True
         ack = self.client.send(OperatorCommand(OperatorCommandKind(kind), **kw), timeout_s=2.0,
                                retries=2)
         self._collect()
         return ack
+
+    def release(self) -> None:
+        """Give the lease back (the console takes it next)."""
+        if self.holding:
+            self.holding = False
+            ack = self.client.release(timeout_s=2.0, retries=2)
+            self.client.lease_id = 0
+            if not ack.accepted:
+                raise PhaseError(f"release refused: {ack.reason}")
 
     def sim_reset(self):
         from lcmtypes.messages import SimCommand, SimCommandKind
@@ -451,6 +469,7 @@ def run_scenario(work: Path) -> dict:
         if pty_why:
             res["console"] = {"skipped": pty_why}
         else:
+            op.release()                  # the console takes the lease when it starts
             res["console"] = _console_phase(op, work, env, url)
         # the console leaves the robot standing (a fresh one: 'r' reset the fake robot)
 

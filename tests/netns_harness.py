@@ -539,4 +539,4 @@ def controller_lines(rig: Rig, start: int, needle: str) -> list[str]:
 
 
 def ticks_of(period_s: float, seconds: float) -> int:
-    return int(math.ceil(seconds / period_s - 1e-9))
+    return math.ceil(seconds / period_s - 1e-9)

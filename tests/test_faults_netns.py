@@ -7,23 +7,27 @@ LCM inside a private network namespace; each scenario runs in a fresh one.
 - the controller SIGKILLed, and SIGSTOPped: every driver of the fake robot goes to
   DAMPING with TIMEOUT latched within its watchdog time; after SIGCONT the drivers
   stay there until an operator ``clear`` (the latch), then stand again;
-- a real-time stall of the fake robot (SIGSTOP for 0.2 s, free-running clocks):
-  the controller faults on the stale devices and commands damping;
-- a plant reset under a running controller: detected, FAULT with a reason.
+- a real-time stall of the fake robot (SIGSTOP for 0.2 s, both processes on the
+  wall clock, the fake robot placed as ``hil run`` places it: CPU 0, SCHED_FIFO):
+  the controller faults on the stale devices within its stale limit and commands
+  damping, nothing else, from then on;
+- a plant reset (sim command RESET) under a controller walking the robot in
+  place: detected, FAULT with a reason.
 
 The outcome is read from the fake robot: its drivers' own feedback frames (a tap on
 every bus; after the controller is gone the tap sends the SYNCs the drivers answer,
 and in lock-step each of them is one control period of the fake robot's clock, so
 the watchdog is measured in bus ticks, deterministically), its ground truth on LCM
-and its stdout. The controller's status is used to know when to act and is
-reported, not trusted for the outcome.
+and its stdout. (The drivers' modes and latched faults are in neither the ground
+truth nor the fake robot's JSON summary: the feedback frames are where it says
+them.) The controller's status is used to know when to act and is reported, not
+trusted for the outcome.
 
 Run directly, ``python -m tests.test_faults_netns SCENARIO WORKDIR`` is the driver of
 one scenario (inside a namespace); its last stdout line is JSON.
 """
 from __future__ import annotations
 
-import os
 import signal
 import sys
 import time
@@ -153,7 +157,7 @@ def scenario_sim_kill_restart(work: Path, res: dict) -> None:
         t_on = float(enabled.split("sim t=")[1].split()[0])
         truth = op.wait_truth(lambda g: g.sim_time >= t_on + 1.0, 60.0, "1 s after the stand")
         truths = [g for g in op.truths[n_truth:] if g.sim_time >= t_on]
-        counter, modes = _drivers_answering(
+        counter, _ = _drivers_answering(
             tap, m, lambda md: _all(md, h.IMPEDANCE, fault=False), "every driver in IMPEDANCE")
         res["recovered"] = {
             "clear_ack": h.ack_dict(clear), "ready": h.describe(ready),
@@ -232,7 +236,7 @@ def _controller_gone(work: Path, res: dict, how: str) -> None:
         reset = op.sim_reset()
         stand = h.command(op, "stand")
         op.wait_state("stand", 20.0)
-        counter, md = _drivers_answering(
+        counter, _ = _drivers_answering(
             tap, m, lambda x: _all(x, h.IMPEDANCE, fault=False), "every driver in IMPEDANCE after")
         res["cleared"] = {"clear_ack": h.ack_dict(clear), "reset_ack": h.ack_dict(reset),
                           "stand_ack": h.ack_dict(stand), "impedance_at_sync": counter}
@@ -406,17 +410,27 @@ def test_fake_robot_killed_mid_walk_faults_and_clear_recovers_after_restart(tmp_
 
 
 def _check_watchdog(res: dict) -> dict:
+    """Every driver answered the tap's first SYNC in IMPEDANCE, and went to DAMPING
+    with TIMEOUT latched at the tap's SYNC ``watchdog_ticks`` or one later: its last
+    valid command was the controller's last or the one before (a kill can land
+    between a tick's SYNC and its commands)."""
     g = h.phase(res, "gone")
-    wd, k = g["watchdog_ticks"], g["first_all_damping"]
-    print(f"{g['how']}: every driver in DAMPING at the tap's SYNC {k} after the controller's "
-          f"last (watchdog {wd} ticks)")
+    wd = g["watchdog_ticks"]
     first = g["probes"][0]["modes"]
     assert len(first) == 12 and all(v[0] == h.IMPEDANCE and not v[1] for v in first.values()), \
         f"the drivers were not in IMPEDANCE right after the controller stopped: {first}"
-    assert k is not None, f"the drivers never went to DAMPING: {g['probes'][-1]}"
-    # within the watchdog time of bus time (one SYNC = one period), not before it
-    assert wd <= k <= wd + 1, g["probes"]
-    assert g["latched_timeout"], g["probes"][k - 1]
+    damped: dict[str, int] = {}
+    for p in g["probes"]:
+        for node, (mode, _, _) in p["modes"].items():
+            if mode == h.DAMPING:
+                damped.setdefault(node, p["k"])
+    print(f"{g['how']}: drivers in DAMPING at the tap's SYNC {sorted(set(damped.values()))} "
+          f"after the controller's last (watchdog {wd} ticks = "
+          f"{wd * h.PERIOD_S * 1e3:g} ms of bus time)")
+    assert sorted(damped, key=int) == sorted(first, key=int), \
+        f"drivers never in DAMPING: {sorted(set(first) - set(damped))}: {g['probes'][-1]}"
+    assert all(wd <= k <= wd + 1 for k in damped.values()), damped
+    assert g["latched_timeout"], g["probes"][-1]
     return g
 
 

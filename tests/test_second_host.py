@@ -22,8 +22,11 @@ stays upright, both processes live. And nothing of the robot's reaches the LAN.
 A second phase repeats the LAN's traffic after a process on the robot has joined
 the same groups on ``veth0`` (a monitoring tool listening on the LAN port, say):
 Linux then accepts the groups' datagrams on that interface, and a socket that
-joined on ``lo`` receives them too (``IP_MULTICAST_ALL`` is on by default). The
-robot's processes must still not act on them.
+joined on ``lo`` receives them too -- ``IP_MULTICAST_ALL`` is on by default, so a
+socket gets a group's datagrams from every interface on which *any* socket of the
+host joined it (liblcm's receive socket and python-can's udp_multicast sockets
+leave it on). The robot's processes must still not act on them; turning the option
+off on those receive sockets confines them to the interface they joined.
 
 Run directly, ``python -m tests.test_second_host SCENARIO WORKDIR`` is the driver
 (``robot``, inside a namespace) or the LAN side (``lan_send``, inside the LAN
@@ -34,7 +37,6 @@ from __future__ import annotations
 import json
 import os
 import select
-import signal
 import socket
 import struct
 import subprocess

@@ -11,9 +11,9 @@ Two halves:
   with the scenario's error and the processes' last lines when a phase is missing.
 - driver side (inside the namespace): :class:`Rig` starts, signals and restarts the
   processes; :class:`Operator` is what an operator sees on LCM (every status, the
-  fake robot's ground truth, every ack) and :func:`command` / :func:`estop` send
-  the operator's commands; :class:`CanTap` records every datagram on every bus and
-  can send SYNCs of its own. The emulated drivers answer only on SYNC, so once the
+  fake robot's ground truth, every ack) and :func:`command` sends the operator's
+  commands; :class:`CanTap` records every datagram on every bus and can send SYNCs
+  of its own. The emulated drivers answer only on SYNC, so once the
   controller is gone, a SYNC from the tap is the only way to hear what state the
   fake robot's drivers are in; in lock-step each such SYNC is also one control
   period of the fake robot's clock (its watchdog counts those periods).
@@ -414,15 +414,6 @@ def _take(op: Operator) -> None:
         op.holding = True
 
 
-def estop(op: Operator):
-    """E-stop: anyone may, always (no lease)."""
-    from lcmtypes.messages import OperatorCommand, OperatorCommandKind
-    ack = op.client.send(OperatorCommand(OperatorCommandKind.ESTOP), timeout_s=2.0, retries=2)
-    op.sent += 1
-    op.pump(0)
-    return ack
-
-
 def describe(m) -> Any:
     """A compact dict of a status or ground truth (for results and messages)."""
     if m is None:
@@ -532,10 +523,6 @@ class Rig:
             except OSError:
                 pass
         self.res["tails"] = self.tails()
-
-
-def controller_lines(rig: Rig, start: int, needle: str) -> list[str]:
-    return [ln for ln in rig.ctl.lines[start:] if needle in ln]
 
 
 def ticks_of(period_s: float, seconds: float) -> int:

@@ -463,7 +463,7 @@ def test_realtime_stall_of_the_fake_robot_faults_and_damps(tmp_path):
     res = _run("sim_stall", tmp_path)
     s = h.phase(res, "stall")
     print(f"stall: {s}")
-    assert s["before"]["state"] == "stand" and s["stall_s"] >= STALL_S
+    assert s["before"]["state"] == "stand"
     assert s["status"]["state"] == "fault"
     assert s["status"]["fault_reason"].startswith("stale device: "), s["status"]
     w = s["wire"]

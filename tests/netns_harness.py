@@ -439,9 +439,11 @@ class Rig:
 
     ``clock``: lockstep or realtime, for both. The fake robot runs the MuJoCo robot
     with its LCM bridge (ground truth, sim commands) on the gantry until the motors
-    are enabled, as ``hil run`` does. Real time: ``--no-rt`` for the controller (a
-    user namespace refuses SCHED_FIFO and mlockall anyway) and no CPU pinning: the
-    machine is shared."""
+    are enabled, as ``hil run`` does. Real time: with ``rt`` as ``hil run`` sets it
+    up (the controller's own real-time set-up; the fake robot on CPU 0 with
+    SCHED_FIFO), else ``--no-rt`` and no placement. On this shared two-core machine,
+    without ``rt`` the fake robot missed enough SYNCs that the controller faulted on
+    stale devices before any fault was injected."""
 
     def __init__(self, work: Path, *, clock: str = "lockstep", lcm_port: int = 7667,
                  idle_timeout_s: float = 60.0, res: dict | None = None, rt: bool = False):

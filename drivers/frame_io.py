@@ -35,7 +35,7 @@ and the emulator only need those three things, and a tuple costs nothing to buil
 
 *Transport boundary*: everything either implementation returns from ``recv`` is a
 well-formed CAN frame -- an ``int`` id within 11 bits (29 with the extended flag;
-error frames carry their class bits there, at most 29 bits), ``bytes`` data of at
+an error frame's class bits likewise, as python-can checks them), ``bytes`` data of at
 most 8 bytes (classical) or one of the CAN FD lengths, consistent flags (no remote
 error or remote FD frame, bit-rate switch / error state only on FD, no data in a
 remote frame) -- so no code after it needs a ``try``. Anything else is dropped and
@@ -72,23 +72,29 @@ _DONTWAIT = socket.MSG_DONTWAIT
 # ------------------------------------------------------- transport boundary
 # reasons a received frame / datagram is dropped (keys of ``rejected``)
 R_NOT_MSGPACK = "not_msgpack"   # udp: the datagram does not unpack (or is oversize)
-R_NOT_A_FRAME = "not_a_frame"   # udp: not a map with arbitration_id and data
+R_NOT_A_FRAME = "not_a_frame"   # udp: not python-can's frame map (arbitration_id, data, ...)
 R_TYPE = "type"                 # a field of the wrong type (id not int, data not bytes, ...)
 R_ID = "id_range"               # id beyond 11 bits (29 extended), or negative
 R_LENGTH = "length"             # data longer than 8 bytes classical, not a CAN FD length
 R_DLC = "dlc"                   # udp: dlc field differs from the data length
 R_FLAGS = "flags"               # inconsistent flags (see the module docstring)
 R_REMOTE = "remote"             # a remote frame: valid CAN, not in the protocol
+R_TIMESTAMP = "timestamp"       # udp: a timestamp that is not a number >= 0 (python-can's rule)
 R_RECV = "recv_error"           # python-can's recv raised
 # protocol-level reasons the callers count in the same dict
 R_EXTENDED = "extended_id"      # a 29-bit id: valid CAN, not in the protocol
 REASONS = (R_NOT_MSGPACK, R_NOT_A_FRAME, R_TYPE, R_ID, R_LENGTH, R_DLC, R_FLAGS, R_REMOTE,
-           R_RECV)
+           R_TIMESTAMP, R_RECV)
 FD_LENGTHS = frozenset((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64))
 MAX_STD_ID = 0x7FF
 MAX_EXT_ID = 0x1FFFFFFF
 MAX_DATAGRAM = 4096      # python-can's largest frame encoding is ~200 bytes; recv buffer
+_INF = float("inf")
 MAX_SKIP = 64            # rejected frames skipped in one recv call before it returns None
+# the keys of python-can's frame map (udp_multicast pack_message): nothing else
+_FRAME_KEYS = frozenset(("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame",
+                         "is_error_frame", "channel", "dlc", "data", "is_fd", "bitrate_switch",
+                         "error_state_indicator"))
 
 
 def check_frame(arb: Any, data: Any, extended: Any = False, remote: Any = False,
@@ -106,18 +112,16 @@ def check_frame(arb: Any, data: Any, extended: Any = False, remote: Any = False,
         if f is not True and f is not False:
             return R_TYPE
     n = len(data)
+    if not 0 <= arb <= (MAX_EXT_ID if extended else MAX_STD_ID):
+        return R_ID                 # (an error frame's class bits too, as python-can)
+    if (brs or esi) and not fd:
+        return R_FLAGS
     if error:
-        if not 0 <= arb <= MAX_EXT_ID:      # error class bits, not an arbitration id
-            return R_ID
         if remote or fd:
             return R_FLAGS
         if n > 8:
             return R_LENGTH
         return (arb, data, F_ERROR | (F_EXTENDED if extended else 0))
-    if not 0 <= arb <= (MAX_EXT_ID if extended else MAX_STD_ID):
-        return R_ID
-    if (brs or esi) and not fd:
-        return R_FLAGS
     if remote:
         return R_FLAGS if fd or n else R_REMOTE
     if fd:
@@ -463,9 +467,13 @@ class UdpMulticastIO:
             d = self._unpack(raw, raw=False)
         except Exception:  # noqa: BLE001 - anything msgpack refuses: a foreign datagram
             return R_NOT_MSGPACK
-        if d.__class__ is not dict or "arbitration_id" not in d or "data" not in d:
+        if (d.__class__ is not dict or "arbitration_id" not in d or "data" not in d
+                or not d.keys() <= _FRAME_KEYS):
             return R_NOT_A_FRAME
         get = d.get
+        ts = get("timestamp", 0.0)             # unused, but python-can's: a time >= 0
+        if ts.__class__ is not float and ts.__class__ is not int or not 0 <= ts < _INF:
+            return R_TIMESTAMP
         data = get("data")
         dlc = get("dlc", None)
         remote = get("is_remote_frame", False)

@@ -606,6 +606,10 @@ class CanEmulator:
                         break
                     progress = True
                     self._on_frame(side, msg)
+            if not progress and any(sd.held is not None for sd in self.sides):
+                stepped = self._stepped      # a step made every bus wait ahead: go on
+                self._maybe_step()
+                progress = self._stepped != stepped
             if self._lockstep and self._pending_counter is not None:
                 waited = self._wall() - self._pending_since
                 if waited * 1e3 >= self.cfg.sync_gather_ms:

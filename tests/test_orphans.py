@@ -197,6 +197,30 @@ def test_killed_hil_run_leaves_no_fake_robot_controller_or_logger(tmp_path):
     assert any("sim_target.hil_sim" in ln and ln.endswith("-> exit 0") for ln in children), out
 
 
+@needs_ns
+@pytest.mark.timeout(90)
+def test_sigterm_to_hil_run_stops_its_children_and_exits_130(tmp_path):
+    """A requested stop (SIGTERM, as from a service manager) unwinds ``hil run``: every
+    child is stopped and reaped by it, exit status 130."""
+    res = run_supervisor(f"""
+        run = subprocess.Popen([sys.executable, "-m", "hil.hil_run", "--clock", "lockstep",
+                                "--steps", "2", "--push-impulse", "0", "--plot", "",
+                                "--timeout", "60", "--lcm-port", "7724",
+                                "--workdir", {str(tmp_path / 'run')!r}],
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        buf = read_until(run, "hil controller: ready", 60)
+        kids = descendants(run.pid)
+        os.kill(run.pid, signal.SIGTERM)
+        rest = run.communicate(timeout=40)[0].decode(errors="replace")
+        print("RC", run.returncode)
+        print("LEFT", [k for k in kids if os.path.exists(f"/proc/{{k}}")])
+        print(rest[-600:])
+    """, 85, in_namespace=True)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "RC 130" in res.stdout and "LEFT []" in res.stdout, res.stdout
+    assert "hil run: interrupted (SIGTERM); the children were stopped" in res.stdout, res.stdout
+
+
 # a parent that starts one child the way a launcher does, prints its pid, and waits
 LAUNCHER = textwrap.dedent("""
     import os, signal, subprocess, sys, threading, time

@@ -186,7 +186,11 @@ def _scenario_over_can(a) -> int:
         argv += ["--steps", str(a.steps), "--push-impulse", str(a.impulse), "--push-direction", a.direction,
                  "--push-duration", str(a.push_duration), "--push-after-steps", "4",
                  "--push-swing-delay", f"{a.phase * ssp:.4f}"]
-    proc = subprocess.run(argv, capture_output=True, text=True, timeout=900)
+    import signal
+    from .netns import die_with_parent
+    # hil run stops its own children on SIGTERM: none outlives this process
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=900,
+                          preexec_fn=die_with_parent(signal.SIGTERM))
     lines = proc.stdout.strip().splitlines()
     try:
         r = json.loads(lines[-1])

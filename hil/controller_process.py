@@ -1011,11 +1011,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             return EXIT_ERROR
         proc = ControllerProcess(cfg, lc_cfg.params, robot, lc, script=script, out=say,
                                  hmac_key=hmac_key, estop_lc=estop_lc)
+        from lcmtypes.multicast import confine_process_sockets
+        confined = confine_process_sockets()   # after the subscriptions and the buses exist
         say(f"hil controller: ready clock={proc.clock} rate={cfg.loop.rate_hz:g}Hz "
             f"buses={','.join(b.name for b in buses.buses)} rx_deadline={deadline:g}ms lcm={url} "
             f"d_inf={proc.safety.d_inf:.3f}m cp_fall={proc.safety.cp_limit:.3f}m "
             f"lease_timeout={cfg.operator.lease_timeout_s:g}s "
-            f"auth={'hmac-sha256' if hmac_key else 'off'}"
+            f"auth={'hmac-sha256' if hmac_key else 'off'} multicast_all=off({confined} sockets)"
             + (f" script={len(script)} entries" if script else ""))
         if proc.clock == "lockstep":
             say("hil controller: real-time set-up skipped (lock-step clock)")

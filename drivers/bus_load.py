@@ -25,7 +25,6 @@ JSON object ``{rate_hz, buses: [{name, frames_per_tick, load_pct, ...}], max_loa
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -160,13 +159,19 @@ def format_report(r: LoadReport) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="hil bus-load", description="CAN bus budget per bus")
-    ap.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="bus config TOML")
-    ap.add_argument("--rate", type=float, default=500.0, help="control rate, Hz")
+    from hil.config import ArgParser, float_arg, path_arg
+    ap = ArgParser(prog="hil bus-load", description="CAN bus budget per bus")
+    ap.add_argument("--config", type=path_arg("file"), default=DEFAULT_CONFIG,
+                    help="bus config TOML")
+    ap.add_argument("--rate", type=float_arg(1.0, 10000.0, "Hz"), default=500.0,
+                    help="control rate, Hz")
     ap.add_argument("--json", action="store_true", help="last line: one JSON object")
-    ap.add_argument("--max-load", type=float, default=None, metavar="PCT",
+    ap.add_argument("--max-load", type=float_arg(0.0, 100.0, "%"), default=None, metavar="PCT",
                     help="exit 1 if any bus's load exceeds PCT")
-    args = ap.parse_args(argv)
+    try:
+        args = ap.parse_args(argv)
+    except SystemExit as e:            # bad option: argparse printed which and why
+        return int(e.code or 0)
     try:
         cfg = load_bus_config(args.config)
         report = load_report(cfg, args.rate,

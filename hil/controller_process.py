@@ -909,47 +909,26 @@ EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_FAULT, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "config" / "controller_process.toml"
 
 
-def _bounded(kind: type, name: str, lo: float, hi: float):
-    """argparse type: a finite ``kind`` in [lo, hi], the error naming the option."""
-    def conv(text: str):
-        try:
-            v = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"{name} must be {'an integer' if kind is int else 'a number'}, got {text!r}") from None
-        if not (math.isfinite(v) and lo <= v <= hi):
-            raise argparse.ArgumentTypeError(f"{name} = {text} is outside [{lo:g}, {hi:g}]")
-        return v
-    return conv
-
-
-def _existing_file(name: str):
-    def conv(text: str) -> Path:
-        p = Path(text)
-        if not p.is_file():
-            raise argparse.ArgumentTypeError(f"{name}: no such file: {text!r}")
-        return p
-    return conv
-
-
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="hil controller", description="fixed-rate controller process "
+    from hil.config import ArgParser, float_arg, int_arg, lcm_url_arg, path_arg
+    ap = ArgParser(prog="hil controller", description="fixed-rate controller process "
                                  "over the CAN buses (read, estimate, control, safety, write, LCM); "
                                  "exit 0 clean stop, 1 error, 2 bad arguments/config, 3 ended in "
                                  "FAULT, 130 interrupted")
-    ap.add_argument("--config", type=_existing_file("--config"), default=DEFAULT_CONFIG)
+    ap.add_argument("--config", type=path_arg("file"), default=DEFAULT_CONFIG)
     ap.add_argument("--clock", choices=CLOCKS, default=None, help="override loop.clock")
-    ap.add_argument("--buses", type=_existing_file("--buses"), default=None,
+    ap.add_argument("--buses", type=path_arg("file"), default=None,
                     help="override the bus config file")
-    ap.add_argument("--port-base", type=_bounded(int, "--port-base", 1024, 65000), default=None,
+    ap.add_argument("--port-base", type=int_arg(1024, 65000), default=None,
                     help="udp_multicast buses on ports BASE, BASE+1, ... (unique per run)")
-    ap.add_argument("--lcm-url", default=None, help="override lcm.url (its ttl at most lcm.max_ttl)")
-    ap.add_argument("--script", type=_existing_file("--script"), default=None,
+    ap.add_argument("--lcm-url", type=lcm_url_arg(255), default=None,
+                    help="override lcm.url (its ttl at most lcm.max_ttl)")
+    ap.add_argument("--script", type=path_arg("file"), default=None,
                     help="TOML command script (see hil.operator)")
-    ap.add_argument("--duration", type=_bounded(float, "--duration", 0.0, 1e7), default=None,
+    ap.add_argument("--duration", type=float_arg(0.0, 1e7, "s"), default=None,
                     help="override loop.duration_s")
-    ap.add_argument("--max-ticks", type=_bounded(int, "--max-ticks", 0, 10**12), default=0)
-    ap.add_argument("--telemetry-rate", type=_bounded(float, "--telemetry-rate", 0.1, 2000.0),
+    ap.add_argument("--max-ticks", type=int_arg(0, 10**12), default=0)
+    ap.add_argument("--telemetry-rate", type=float_arg(0.1, 2000.0, "Hz"),
                     default=None, help="override lcm.telemetry_rate_hz")
     ap.add_argument("--no-rt", action="store_true", help="skip the real-time set-up")
     return ap

@@ -61,7 +61,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
-from hil.config import finite_arg
+from hil.config import ArgParser, float_arg, int_arg, lcm_url_arg, text_arg
 from lcmtypes import channels
 from lcmtypes.messages import (LIMITS, CommandAck, CommandError, OperatorCommand,
                                OperatorCommandKind, PushParams, SimCommand, SimCommandKind)
@@ -244,83 +244,56 @@ def send_command(lc, cmd: OperatorCommand | SimCommand, timeout_s: float = 1.0,
         client.close()
 
 
-def _positive(name: str):
-    def conv(s: str) -> float:
-        try:
-            v = float(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {s!r}") from None
-        if not math.isfinite(v) or v <= 0:
-            raise argparse.ArgumentTypeError(f"{name} must be a finite number > 0, got {s!r}")
-        return v
-    return conv
-
-
-def _int_range(name: str, lo: int, hi: int):
-    def conv(s: str) -> int:
-        try:
-            v = int(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
-        if not lo <= v <= hi:
-            raise argparse.ArgumentTypeError(f"{name} = {v} is outside [{lo}, {hi}]")
-        return v
-    return conv
-
-
-def _url(s: str) -> str:
-    from hil.process_config import LCM_SCHEMES
-    from urllib.parse import urlsplit
-    if urlsplit(s).scheme not in LCM_SCHEMES:
-        raise argparse.ArgumentTypeError(f"--url {s!r} is not an LCM URL (scheme one of "
-                                         f"{', '.join(LCM_SCHEMES)})")
-    return s
-
-
 def _key_file(s: str) -> bytes:
     from hil.config import ConfigError
     from hil.process_config import read_hmac_key
     try:
-        return read_hmac_key(s, "--key")
+        return read_hmac_key(s, "key file")
     except ConfigError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
-_number = finite_arg
+
 
 
 def build_cmd_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="hil cmd", description="send one operator command and "
-                                 "wait for its ack (exit 0 accepted, 1 refused, 3 no ack)")
-    ap.add_argument("--url", type=_url, default=None, help=f"LCM URL (default $LCM_DEFAULT_URL "
-                    f"or {channels.DEFAULT_HIL_URL})")
-    ap.add_argument("--timeout", type=_positive("--timeout"), default=1.0,
+    ap = ArgParser(prog="hil cmd", description="send one operator command and "
+                   "wait for its ack (exit 0 accepted, 1 refused, 3 no ack)")
+    ap.add_argument("--url", type=lcm_url_arg(1), default=None, help=f"LCM URL (default "
+                    f"$LCM_DEFAULT_URL or {channels.DEFAULT_HIL_URL}; ttl at most 1)")
+    ap.add_argument("--timeout", type=float_arg(0.0, 60.0, "s", lo_open=True), default=1.0,
                     help="seconds to wait for the ack per attempt (default 1)")
-    ap.add_argument("--retries", type=_int_range("--retries", 0, 100), default=2,
+    ap.add_argument("--retries", type=int_arg(0, 100), default=2,
                     help="resends after a timeout (default 2)")
-    ap.add_argument("--lease", type=_int_range("--lease", 1, 2**63 - 1), default=None,
+    ap.add_argument("--lease", type=int_arg(1, 2**63 - 1), default=None,
                     help="use this operator lease (default: the one `hil cmd take` holds, "
                          "else a lease of its own for this command)")
     ap.add_argument("--key", type=_key_file, default=None, metavar="FILE",
                     help="HMAC key file: sign the commands (controllers with lcm.hmac_key_file)")
-    ap.add_argument("--operator", default=None, help="operator name shown in the status "
-                    "(default user@host)")
+    ap.add_argument("--operator", type=text_arg(64), default=None,
+                    help="operator name shown in the status (default user@host)")
     sub = ap.add_subparsers(dest="command", required=True)
     for name in ("stand", "stop", "estop", "clear", "release", "sim-reset"):
         sub.add_parser(name)
     t = sub.add_parser("take", help="take the operator lease and hold it while running")
-    t.add_argument("--hold-s", type=_positive("--hold-s"), default=None, metavar="S",
+    t.add_argument("--hold-s", type=float_arg(0.0, 1e6, "s", lo_open=True), default=None, metavar="S",
                    help="release after S seconds (default: until Ctrl-C / SIGTERM)")
     w = sub.add_parser("walk")
-    w.add_argument("--steps", type=_int_range("--steps", 0, LIMITS.steps_max), default=0,
+    w.add_argument("--steps", type=int_arg(0, LIMITS.steps_max), default=0,
                    help="number of steps (0 = until stop)")
-    w.add_argument("--step-length", type=_number("--step-length"), default=0.0, metavar="M")
-    w.add_argument("--step-width", type=_number("--step-width"), default=None, metavar="M")
-    w.add_argument("--step-time", type=_number("--step-time"), default=None, metavar="S")
+    w.add_argument("--step-length", type=float_arg(-LIMITS.step_length_max_m,
+                                                   LIMITS.step_length_max_m, "m"),
+                   default=0.0, metavar="M")
+    w.add_argument("--step-width", type=float_arg(*LIMITS.step_width_m, "m"), default=None,
+                   metavar="M")
+    w.add_argument("--step-time", type=float_arg(*LIMITS.step_time_s, "s"), default=None,
+                   metavar="S")
     p = sub.add_parser("push")
-    p.add_argument("--impulse", type=_number("--impulse"), required=True, metavar="NS")
+    p.add_argument("--impulse", type=float_arg(0.0, LIMITS.impulse_max_ns, "N*s", lo_open=True),
+                   required=True, metavar="NS")
     p.add_argument("--direction", required=True, choices=["left", "right", "forward", "backward"])
-    p.add_argument("--duration", type=_number("--duration"), default=0.1, metavar="S")
+    p.add_argument("--duration", type=float_arg(0.0, LIMITS.push_duration_max_s, "s",
+                                                lo_open=True), default=0.1, metavar="S")
     return ap
 
 
@@ -443,10 +416,6 @@ def cmd_main(argv: Sequence[str] | None = None, lc=None) -> int:
         a = ap.parse_args(args)
     except SystemExit as e:
         return EXIT_USAGE if e.code else 0
-    if a.operator is not None and (len(a.operator) > 64 or not a.operator.isprintable()):
-        print("hil cmd: error: --operator must be printable text of at most 64 characters",
-              file=sys.stderr)
-        return EXIT_USAGE
     try:
         cmd = command_from_args(a) if a.command != "take" else None
     except CommandError as e:
@@ -728,14 +697,14 @@ class ConsoleLink:
 
 
 def console_main(argv: Sequence[str] | None = None, lc=None) -> int:
-    ap = argparse.ArgumentParser(prog="hil console", description="interactive operator console "
-                                 "(live state, faults, CP / cZMP, loop timing; keys send commands)")
-    ap.add_argument("--url", type=_url, default=None, help=f"LCM URL (default $LCM_DEFAULT_URL "
-                    f"or {channels.DEFAULT_HIL_URL})")
+    ap = ArgParser(prog="hil console", description="interactive operator console "
+                   "(live state, faults, CP / cZMP, loop timing; keys send commands)")
+    ap.add_argument("--url", type=lcm_url_arg(1), default=None, help=f"LCM URL (default "
+                    f"$LCM_DEFAULT_URL or {channels.DEFAULT_HIL_URL}; ttl at most 1)")
     ap.add_argument("--plain", action="store_true",
                     help="no curses: print the screen as text every --interval seconds")
-    ap.add_argument("--interval", type=_positive("--interval"), default=1.0)
-    ap.add_argument("--duration", type=_positive("--duration"), default=None,
+    ap.add_argument("--interval", type=float_arg(0.0, 3600.0, "s", lo_open=True), default=1.0)
+    ap.add_argument("--duration", type=float_arg(0.0, 1e6, "s", lo_open=True), default=None,
                     help="exit after this many seconds (default: until q / Ctrl-C)")
     ap.add_argument("--key", type=_key_file, default=None, metavar="FILE",
                     help="HMAC key file: sign the commands (controllers with lcm.hmac_key_file)")

@@ -140,33 +140,8 @@ CROSS = [(("run",), ["run", "--steps", "5", "--push-after-steps", "7"], "--push-
          (("plot",), ["plot", "{LOG}", "--t0", "5", "--t1", "1"], "--t1"),
          (("netns",), ["netns", "--bogus"], "--bogus")]
 
-# Tools whose rows fail today; their parsers are in files other changes own. Strict
-# xfail: once a tool's rows pass, they fail here until its entry is removed (the set
-# only shrinks). What each needs:
-# - all four: argparse.ArgumentParser -> hil.config.ArgParser (errors read
-#   "error: --option: ..." instead of "error: argument --option: ..."), and every
-#   numeric message states the range (hil.config.int_arg / float_arg do: "must be an
-#   integer in [1024, 65000], got 'nan'");
-# - controller: --lcm-url '' is accepted (type: hil.config.lcm_url_arg, then the
-#   lcm.max_ttl check naming --lcm-url);
-# - cmd, console: --url with ttl=16 / ttl=abc accepted (lcm_url_arg(1)); --timeout,
-#   take --hold-s, console --interval/--duration have no upper bound (1e99 accepted);
-#   --operator '' accepted; walk/push values out of the command limits are refused
-#   naming the message field (step_length=...), not the option (bound the option:
-#   float_arg from the operator LIMITS);
-# - bus-load (drivers/bus_load.py): --config errors do not name --config (path_arg);
-#   --rate and --max-load accept inf / 1e99 (exit 0) and nan / -3 exit 1 or name
-#   rate_hz (float_arg(1.0, 10000.0, "Hz"), float_arg(0.0, 100.0, "%")).
-PENDING_TOOLS = {
-    "controller": "hil/controller_process.py build_parser: ArgParser, ranges in messages, --lcm-url type",
-    "cmd": "hil/operator.py build_cmd_parser: ArgParser, ranges, --url ttl, upper bounds, --operator ''",
-    "console": "hil/operator.py console_main: ArgParser, ranges, --url ttl, upper bounds",
-    "bus-load": "drivers/bus_load.py main: ArgParser, path_arg / float_arg for every option",
-}
-# ... except these rows of theirs, which pass already (checked after parsing, naming
-# the option)
-PASSING_ALREADY = ({(("controller",), "--lcm-url", v) for v in URL if v}
-                   | {(("cmd",), "--operator", v) for v in TEXT if v})
+PENDING_TOOLS: dict[str, str] = {}
+PASSING_ALREADY: set = set()
 
 
 class Accepted(Exception):

@@ -65,6 +65,6 @@ def test_robot_layout_same_load_as_sim():
 
 def test_bad_config_or_rate_is_a_clear_error(tmp_path, capsys):
     assert bus_load.main(["--config", str(tmp_path / "missing.toml")]) == 2
-    assert "file not found" in capsys.readouterr().err
+    assert "--config: no such file" in capsys.readouterr().err
     assert bus_load.main(["--rate", "0"]) == 2
-    assert "rate_hz = 0.0: must be > 0" in capsys.readouterr().err
+    assert "--rate: must be a finite number in [1.0, 10000.0] Hz" in capsys.readouterr().err

@@ -77,10 +77,10 @@ def test_cmd_estop_needs_no_lease_and_uses_a_given_one(capsys):
 
 
 @pytest.mark.parametrize("argv,words", [
-    (["push", "--impulse", "500", "--direction", "left"], "impulse_ns=500.0: must be in (0, 200] N*s"),
-    (["walk", "--step-length", "0.9"], "step_length=0.9: must be in [-0.35, 0.35] m"),
-    (["walk", "--steps", "-1"], "--steps = -1 is outside [0, 1000]"),
-    (["push", "--impulse", "10", "--direction", "left", "--duration", "0"], "duration_s=0.0"),
+    (["push", "--impulse", "500", "--direction", "left"], "--impulse: must be a finite number in (0.0, 200.0] N*s"),
+    (["walk", "--step-length", "0.9"], "--step-length: must be a finite number in [-0.35, 0.35] m"),
+    (["walk", "--steps", "-1"], "--steps: must be an integer in [0, 1000]"),
+    (["push", "--impulse", "10", "--direction", "left", "--duration", "0"], "--duration: must be"),
 ])
 def test_cmd_checks_arguments_before_sending(capsys, argv, words):
     lc = lcm.LCM("memq://")

@@ -208,12 +208,18 @@ def test_sigterm_to_hil_run_stops_its_children_and_exits_130(tmp_path):
                                 "--timeout", "60", "--lcm-port", "7724",
                                 "--workdir", {str(tmp_path / 'run')!r}],
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-        buf = read_until(run, "hil controller: ready", 60)
+        # after its one-shot `hil cmd clear` (that child has no parent-death signal of
+        # its own: a SIGTERM landing while it is being started would leave it running)
+        read_until(run, "lcm clear: REFUSED", 60)
         kids = descendants(run.pid)
         os.kill(run.pid, signal.SIGTERM)
         rest = run.communicate(timeout=40)[0].decode(errors="replace")
         print("RC", run.returncode)
-        print("LEFT", [k for k in kids if os.path.exists(f"/proc/{{k}}")])
+        left = [k for k in kids if os.path.exists(f"/proc/{{k}}")]
+        print("LEFT", left)
+        for k in left:
+            print("  ", k, open(f"/proc/{{k}}/stat").read()[:80],
+                  open(f"/proc/{{k}}/cmdline").read().replace(chr(0), " ")[:150])
         print(rest[-600:])
     """, 85, in_namespace=True)
     assert res.returncode == 0, res.stdout + res.stderr

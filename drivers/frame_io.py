@@ -296,7 +296,8 @@ class PythonCanIO:
 
     def recv(self) -> Frame | None:
         """The next well-formed frame waiting, or None (module docstring)."""
-        for _ in range(MAX_SKIP):
+        skipped = 0
+        while True:
             try:
                 msg = self.bus.recv(0)
             except Exception:  # noqa: BLE001 - a failing bus reads as "nothing waiting"
@@ -308,7 +309,9 @@ class PythonCanIO:
             if fr.__class__ is tuple:
                 return fr
             self._reject(fr)
-        return None
+            skipped += 1
+            if skipped >= MAX_SKIP:
+                return None
 
     def _reject(self, reason: str) -> None:
         self.malformed += 1
@@ -435,7 +438,8 @@ class UdpMulticastIO:
 
     def recv(self) -> Frame | None:
         """The next well-formed frame waiting, or None (module docstring)."""
-        for _ in range(MAX_SKIP):
+        skipped = 0
+        while True:
             try:
                 raw = self._recv(MAX_DATAGRAM, _DONTWAIT)
             except (BlockingIOError, InterruptedError):
@@ -457,7 +461,9 @@ class UdpMulticastIO:
                 self._learn(raw, fr)
                 return fr
             self._reject(fr)
-        return None
+            skipped += 1
+            if skipped >= MAX_SKIP:
+                return None
 
     def _parse(self, raw: bytes) -> Frame | str:
         """A datagram's frame (checked), or the reason it is dropped."""

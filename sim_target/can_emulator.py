@@ -13,7 +13,8 @@ Clocks:
   control period, the devices sample and reply on every bus. Frames that arrive on a
   bus after its SYNC k take effect at SYNC k+1 (per-bus FIFO makes this exact, so
   the result does not depend on how the buses interleave). If a SYNC goes missing on
-  a bus, the step happens after ``sync_gather_ms`` anyway.
+  a bus, the step happens when that bus's next SYNC comes, or after
+  ``sync_gather_ms``.
 - ``realtime``: free-running physics paced by the wall clock (``run_realtime``);
   frames take effect on receipt; devices sample and reply on their bus's SYNC. The
   loop keeps physics out of the way of the SYNC it expects (one period after the
@@ -30,23 +31,25 @@ Motor drivers: mode requests, impedance command, watchdog (no valid command for
 CLEAR_FAULT; a repeated counter is not a valid command), e-stop (fault ESTOP),
 status/heartbeat every ``1/status_rate_hz`` (staggered) and on every state change.
 
-Counters and conflicts (``drivers/PROTOCOL.md``, "Counters"): per bus, a SYNC counts
-only if it continues the sequence the devices follow (the next counter; in lock-step
-the one being gathered, or the one after it on a bus that lost that); a repeat or a
-counter of another sequence is ignored and counted (``syncs_ignored``), so a rogue
-SYNC steps nothing. A new sequence (the host restarted, or every bus lost SYNCs) is
-taken up once every bus has seen ``RESYNC_SYNCS`` consecutive counters of it. A
-command frame is judged against the last SYNC its bus took: a MOTOR_CMD counter must
-be that SYNC's counter mod 16, a MOTOR_MODE / CLEAR_FAULT / FT_TARE counter that
-SYNC's counter, else the frame is not acted on (``commands_mismatched``,
-``events_mismatched``). A driver latches ``Fault.BUS_CONFLICT`` (DAMPING, its command
-dropped, cleared by CLEAR_FAULT) on two different MOTOR_CMD frames with its period's
-counter or two different MOTOR_MODE requests in one SYNC period (no single sender
-does that), on ``CONFLICT_EVIDENCE`` mismatched frames within ``CONFLICT_WINDOW``
-periods (a lost SYNC explains one), and with every driver of its bus on SYNCs of
-another sequence interleaved with its own in ``SYNC_CONFLICT_EVENTS`` periods of that
-window (loss only ever skips ahead a little, which is not counted). ESTOP is acted on
-whatever its counter; a CLEAR_FAULT in the SYNC period of an ESTOP is refused.
+Counters and conflicts (``drivers/PROTOCOL.md``, "Conflicting senders"): per bus, a
+SYNC counts only if it continues the sequence the devices follow -- the next counter,
+or in lock-step one up to ``FORWARD`` ahead, at which its bus waits (``_ahead``: lost
+SYNCs, or a backlog) and counts as ready for the steps before it; a step needs a bus
+that took its counter, so SYNCs ahead on one bus step nothing. A repeat or a counter
+of another sequence is ignored and counted (``syncs_ignored``). A new sequence (the
+host restarted) is taken up once every bus has seen ``RESYNC_SYNCS`` consecutive
+counters of it. A command frame is judged against the last SYNC its bus took: a
+MOTOR_CMD counter must be that SYNC's counter mod 16, a MOTOR_MODE / CLEAR_FAULT /
+FT_TARE counter that SYNC's counter, else the frame is not acted on
+(``commands_mismatched``, ``events_mismatched``). A driver latches
+``Fault.BUS_CONFLICT`` (DAMPING, its command dropped, cleared by CLEAR_FAULT) on two
+different MOTOR_CMD frames with its period's counter or two different MOTOR_MODE
+requests in one SYNC period (no single sender does that), on ``CONFLICT_EVIDENCE``
+mismatched frames within ``CONFLICT_WINDOW`` periods (a counter up to ``LOSS_GAP``
+ahead is explained by lost SYNCs and not counted), and with every driver of its bus
+on SYNCs of another sequence interleaved with its own in ``SYNC_CONFLICT_EVENTS``
+periods of that window. ESTOP is acted on whatever its counter; a CLEAR_FAULT in the
+SYNC period of an ESTOP is refused.
 
 The receive path never raises: the transport checks every frame
 (``drivers.frame_io``; drops counted per bus and reason in ``stats.rejected``), the

@@ -436,6 +436,7 @@ class ControllerProcess:
             max_per_poll=cfg.lcm.max_commands_per_tick)
         self.lease = LeaseGate(cfg.operator.lease_timeout_s, lease_clock)
         self.lease_events: list[str] = []
+        self._walk_lease = 0              # the lease the current walk was commanded under
         self.commands_refused = 0
         self._sim_ack_sub = lc.subscribe(channels.SIM_ACK, self._on_sim_ack)
         self.script = Script(script) if script else None
@@ -554,7 +555,8 @@ class ControllerProcess:
                 self.handle_command(oc, source="lcm")
         lost = self.lease.expire()
         if lost is not None:
-            self._on_lease_lost(f"operator lease lost: no heartbeat from "
+            self._on_lease_lost(lost.lease_id,
+                                f"operator lease lost: no heartbeat from "
                                 f"{lost.operator or 'the operator'} (lease {lost.lease_id}) for "
                                 f"{self.lease.timeout_s:g} s")
         for oc in self.receiver.poll():
@@ -583,9 +585,12 @@ class ControllerProcess:
         self._untimed = True       # this INIT tick is not part of the loop statistics
 
     # ----------------------------------------------------------- commands
-    def _on_lease_lost(self, why: str) -> None:
+    def _on_lease_lost(self, lease_id: int, why: str) -> None:
+        """The dead-man: a walk commanded under the lost lease stops (a walk of the
+        ``--script``, a file on this machine, is not the operator's to stop)."""
         action = self.cfg.operator.on_lease_loss
-        changed = self.sm.lease_lost(why, action)
+        mine = lease_id != 0 and lease_id == self._walk_lease
+        changed = self.sm.lease_lost(why, action) if mine else False
         what = ("stopping" if action == "stop" else "FAULT") if changed else \
             f"no change ({self.sm.state.value})"
         msg = f"[tick {self.tick_index} t={self.t:.3f}] {why}: {what}"
@@ -612,7 +617,8 @@ class ControllerProcess:
             if k is OperatorCommandKind.RELEASE:
                 self._print(f"hil controller: [tick {self.tick_index} t={self.t:.3f}] operator "
                             f"{oc.operator or '?'} released the lease")
-                self._on_lease_lost(f"operator lease released by {oc.operator or 'the operator'}")
+                self._on_lease_lost(oc.lease_id,
+                                    f"operator lease released by {oc.operator or 'the operator'}")
             if k is not OperatorCommandKind.HEARTBEAT:   # heartbeats: answered only if refused
                 self.receiver.ack(oc, True, v.reason)
             return Decision(True, v.reason)
@@ -625,6 +631,8 @@ class ControllerProcess:
                 return gated
         d = self.sm.command(oc)
         self.commands_handled += 1
+        if d.accepted and oc.command is OperatorCommandKind.WALK:
+            self._walk_lease = oc.lease_id if source == "lcm" else 0
         if d.estop_frame:
             self.robot.estop()
         if d.clear_faults:
@@ -936,7 +944,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     a = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
-    say = (lambda s: print(s, flush=True))
+
+    def say(line: str) -> None:
+        """stdout, which may be closed under us (a killed `hil run`): the shutdown and
+        its stop cycles must go on without it."""
+        try:
+            print(line, flush=True)
+        except (BrokenPipeError, ValueError):
+            try:
+                sys.stdout = open(os.devnull, "w")
+            except OSError:
+                pass
     try:
         lc_cfg = load_process_config(a.config, clock=a.clock,
                                      buses=None if a.buses is None else str(a.buses))
@@ -1013,7 +1031,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if proc is not None:
             proc.close()
         robot.close()
-    print(json.dumps(proc.summary(), separators=(",", ":")), flush=True)
+    say(json.dumps(proc.summary(), separators=(",", ":")))
     return rc
 
 

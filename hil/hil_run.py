@@ -462,7 +462,7 @@ def _check_lcm_path(url: str, env: dict, remaining) -> dict:
     """`hil cmd clear` must come back refused with a reason (nothing to clear)."""
     r = subprocess.run([sys.executable, "-m", "hil.operator", "cmd", "--url", url, "--timeout", "2",
                         "clear"], cwd=ROOT, env=env, capture_output=True, text=True,
-                       timeout=remaining(30.0))
+                       timeout=remaining(30.0), preexec_fn=netns.die_with_parent(signal.SIGTERM))
     ok = r.returncode == 1 and "refused" in r.stderr
     return {"command": "hil cmd clear", "rc": r.returncode, "refused_as_expected": ok,
             "reason": (r.stderr or r.stdout).strip()}
@@ -495,14 +495,16 @@ def _watch(lc, ctl: Child, remaining) -> None:
 
 def _drive_over_lcm(lc, entries, ctl: Child, remaining, a) -> None:
     """LCM mode: evaluate the script here on the controller's telemetry and status,
-    send each command like an operator (CommandClient, bounded ack wait)."""
+    send each command like an operator (CommandClient, bounded ack wait): the lease is
+    taken before the first command and renewed by heartbeats while the run lasts."""
     from hil.lcm_bridge import CommandClient, MessageCollector
     from hil.operator import Observation, Script
     from lcmtypes import channels
     script = Script(entries)
     st_col = MessageCollector(lc, channels.STATUS, maxlen=4)
     tel_col = MessageCollector(lc, channels.TELEMETRY, maxlen=64)
-    client = CommandClient(lc)
+    client = CommandClient(lc, operator="hil run")
+    holding = False
     state, state_since, t = "init", 0.0, 0.0
     steps, support, support_since = 0, 0, 0.0
     fault_since = None
@@ -534,6 +536,12 @@ def _drive_over_lcm(lc, entries, ctl: Child, remaining, a) -> None:
                 if e.command == "shutdown":
                     os.killpg(ctl.proc.pid, signal.SIGINT)
                     return
+                if not holding and e.command != "estop":
+                    ack = client.take(timeout_s=min(2.0, remaining(2.0)), retries=1)
+                    if not ack.accepted:
+                        raise RunError(f"operator lease refused: {ack.reason}")
+                    client.start_heartbeat(0.1)
+                    holding = True
                 ack = client.send(e.operator_command(), timeout_s=min(2.0, remaining(2.0)), retries=1)
                 print(f"hil run: {e.describe()}: {'accepted' if ack.accepted else 'REFUSED'}"
                       + (f" ({ack.reason})" if ack.reason else ""), flush=True)

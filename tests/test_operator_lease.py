@@ -459,3 +459,20 @@ def _random_sequence(r: Proc, seq) -> None:
     assert set(r.robot.modes) <= {int(JointMode.DAMPING), int(JointMode.IMPEDANCE)}
     if r.state in (State.FAULT, State.ESTOP, State.INIT, State.READY):
         assert not r.robot.powered()
+
+
+def test_a_lease_that_did_not_command_the_walk_does_not_stop_it():
+    """A walk of the controller's --script (a file on this machine) goes on when an
+    operator takes the lease and lets it go: only the walk of a lost lease stops."""
+    with Proc() as r:
+        r.to_stand()
+        r.raw("release", 11, 3)
+        r.ticks(2)
+        r.p.handle_command(OperatorCommand(K.WALK, steps=0), source="script")
+        r.ticks(5)
+        r.raw("take", 33, 1, operator_name="bob")
+        r.ticks(2)
+        r.raw("release", 33, 2)
+        r.ticks(300)                       # and nobody heartbeats either
+        assert r.state is State.WALK
+        assert any("released by bob" in e and "no change" in e for e in r.p.lease_events)

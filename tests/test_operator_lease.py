@@ -472,7 +472,7 @@ def test_a_lease_that_did_not_command_the_walk_does_not_stop_it():
         r.ticks(5)
         r.raw("take", 33, 1, operator_name="bob")
         r.ticks(2)
-        r.raw("release", 33, 2)
+        r.raw("release", 33, 2, operator_name="bob")
         r.ticks(300)                       # and nobody heartbeats either
         assert r.state is State.WALK
         assert any("released by bob" in e and "no change" in e for e in r.p.lease_events)

@@ -98,7 +98,8 @@ from hil.control.params import ControllerParams  # noqa: E402
 from hil.control.types import JointCommands, SensorData  # noqa: E402
 from hil.process_config import (CLOCKS, LIMITS, LcmSpec, LoadedConfig, LoopSpec,  # noqa: E402,F401
                                 ProcessConfig, RealtimeSpec, check_lcm_url,
-                                effective_rx_deadline_ms, load_process_config, read_hmac_key)
+                                effective_rx_deadline_ms, load_process_config, read_hmac_key,
+                                url_ttl)
 from hil.operator_lease import LeaseGate  # noqa: E402
 from hil.operator import Observation, Script, ScriptEntry, ScriptError, load_script  # noqa: E402
 from hil.safety import SafetyMonitor  # noqa: E402
@@ -1009,7 +1010,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         proc = ControllerProcess(cfg, lc_cfg.params, robot, lc, script=script, out=say,
                                  hmac_key=hmac_key, estop_lc=estop_lc)
         from lcmtypes.multicast import confine_process_sockets
-        confined = confine_process_sockets()   # after the subscriptions and the buses exist
+        # after the subscriptions and the buses exist; a ttl-0 URL: nothing may come in
+        # from another interface either
+        confined = confine_process_sockets(loopback_only=url_ttl(url) == 0)
         say(f"hil controller: ready clock={proc.clock} rate={cfg.loop.rate_hz:g}Hz "
             f"buses={','.join(b.name for b in buses.buses)} rx_deadline={deadline:g}ms lcm={url} "
             f"d_inf={proc.safety.d_inf:.3f}m cp_fall={proc.safety.cp_limit:.3f}m "

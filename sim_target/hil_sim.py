@@ -47,6 +47,7 @@ from drivers.bus_config import BusConfig, ConfigError, build, load_bus_config, r
 from drivers.errors import ERROR_KINDS
 from drivers.protocol import MOTOR_FB, MOTOR_STATUS
 from hil.config import ArgParser, check_lcm_url, float_arg, int_arg, path_arg
+from hil.control.types import JointMode
 
 from .can_emulator import (CanEmulator, DeviceFault, DriverSpec, EmulatorConfig,
                            ErrorFrameFault, FaultSpec, LatencySpec, NoiseSpec, Window)
@@ -318,9 +319,14 @@ def run(cfg: SimCanConfig, should_stop: Callable[[], bool] = lambda: False,
     out = out or sys.stdout
     plant = (factory or resolve_plant(cfg.plant))(**cfg.plant_args)
     emu = CanEmulator(plant, cfg.buses, cfg.emulator)
+    from lcmtypes.multicast import confine_process_sockets
+    # the buses and the plant's LCM exist now; the fake robot is local to its host (ttl 0,
+    # hop limit 0): nothing may come in from another interface
+    confined = confine_process_sockets(loopback_only=True)
     try:
         print(f"hil sim: ready clock={cfg.emulator.clock} rate={cfg.emulator.control_rate_hz:g}Hz "
-              f"buses={','.join(b.name for b in cfg.buses.buses)}", file=out, flush=True)
+              f"buses={','.join(b.name for b in cfg.buses.buses)} "
+              f"multicast_all=off({confined} sockets)", file=out, flush=True)
         if cfg.emulator.clock == "lockstep":
             emu.run_lockstep(should_stop, cfg.run.idle_timeout_s, cfg.run.max_steps)
         else:
@@ -331,7 +337,11 @@ def run(cfg: SimCanConfig, should_stop: Callable[[], bool] = lambda: False,
             emu.run_realtime(stop, cfg.run.duration_s)
     finally:
         emu.close()
-    return dataclasses.asdict(emu.stats)
+    stats = dataclasses.asdict(emu.stats)
+    # the emulated drivers as they ended (mode, latched fault): what the robot did
+    stats["drivers"] = {name: {"mode": JointMode(m.mode).name, "fault": m.fault.name}
+                        for name, m in emu.motors.items()}
+    return stats
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -129,6 +129,12 @@ class CanTap:
         self.names = [b.name for b in self.buses]
         self._g = [GeneralPurposeUdpMulticastBus(b.channel, b.port, 0) for b in self.buses]
         self._socks = [g._socket for g in self._g]
+        from lcmtypes.multicast import IP_MULTICAST_ALL, attach_filter, loopback_filter
+        for s in self._socks:
+            # the robot's buses as its processes hear them: only what is on lo (they
+            # confine their sockets the same way), not the LAN's datagrams for the group
+            s.setsockopt(socket.IPPROTO_IP, IP_MULTICAST_ALL, 0)
+            attach_filter(s, loopback_filter())
         for s in self._socks:          # lock-step runs faster than real time: deep buffers
             for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
                 if opt is None:

@@ -88,7 +88,7 @@ REASONS = (R_NOT_MSGPACK, R_NOT_A_FRAME, R_TYPE, R_ID, R_LENGTH, R_DLC, R_FLAGS,
 FD_LENGTHS = frozenset((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64))
 MAX_STD_ID = 0x7FF
 MAX_EXT_ID = 0x1FFFFFFF
-MAX_DATAGRAM = 4096      # python-can's largest frame encoding is ~200 bytes; recv buffer
+MAX_DATAGRAM = 4096      # recv buffer: far above python-can's encoding of a 64-byte FD frame
 _INF = float("inf")
 MAX_SKIP = 64            # rejected frames skipped in one recv call before it returns None
 # the keys of python-can's frame map (udp_multicast pack_message): nothing else

@@ -77,7 +77,7 @@ CONFLICT_QUIET_TICKS = 50
 # (the 8-bit counter repeats every 256 ticks).
 _CONFLICT_AGE = 128
 _MODE_NAMES = {int(m): m.name for m in JointMode}
-_MODE_MASK = int(p.FbStatus.MODE_MASK)      # plain ints: IntFlag operations cost ~1 us
+_MODE_MASK = int(p.FbStatus.MODE_MASK)      # plain ints: IntFlag operations are slow
 _FB_FAULT = int(p.FbStatus.FAULT)
 
 

@@ -239,7 +239,8 @@ SYNC_CONFLICT_EVENTS = 2   # SYNC periods with another sequence's SYNCs, within 
 RESYNC_SYNCS = 2           # consecutive counters of a new sequence on every bus to take it up
 LOSS_GAP = 4               # a command counter this little ahead of its bus's SYNC: lost SYNCs
 FORWARD = 64               # a SYNC this far ahead of the sequence follows lost SYNCs
-MAX_INBOX = 256            # lock-step: frames kept per bus until its next SYNC (the host sends ~11)
+MAX_INBOX = 256            # lock-step: frames kept per bus until its next SYNC (the host
+#                            sends a command, a mode request and a clear per motor at most)
 
 # ----------------------------------------------------------------- devices
 _FB_MODE_MASK = int(p.FbStatus.MODE_MASK)

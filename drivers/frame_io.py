@@ -212,11 +212,26 @@ def echo_filter_program(drop_own: str, feedback_bit: int = 0x400) -> list[tuple[
     return prog
 
 
-def attach_echo_filter(sock: socket.socket, drop_own: str) -> None:
-    """Attach ``echo_filter_program(drop_own)`` to ``sock`` (the kernel copies it)."""
+def loopback_prefix(prog: list[tuple[int, int, int, int]]) -> list[tuple[int, int, int, int]]:
+    """``prog`` run only on datagrams received on ``lo``; the rest dropped. The buses
+    are confined to the host (hop limit 0), and a LAN datagram for a bus's group can
+    reach a socket joined on ``lo`` (``lcmtypes.multicast``: IP_MULTICAST_ALL and
+    SO_REUSEPORT groups), so the socket filter checks the receiving interface first
+    (the jumps of ``prog`` are relative: they stay valid behind the prefix)."""
+    from lcmtypes.multicast import loopback_filter
+    ld_ifindex, (jeq, _, _, lo), _, drop = loopback_filter()
+    return [ld_ifindex, (jeq, 0, len(prog), lo), *prog, drop]
+
+
+def attach_echo_filter(sock: socket.socket, drop_own: str | None,
+                       loopback_only: bool = True) -> None:
+    """Attach ``echo_filter_program(drop_own)`` (None: accept everything), behind
+    ``loopback_prefix`` when ``loopback_only``, to ``sock`` (the kernel copies it)."""
     import ctypes
     import struct
-    prog = echo_filter_program(drop_own)
+    prog = echo_filter_program(drop_own) if drop_own is not None else [(_BPF_RET, 0, 0, ACCEPT)]
+    if loopback_only:
+        prog = loopback_prefix(prog)
     buf = ctypes.create_string_buffer(b"".join(struct.pack("HBBI", *ins) for ins in prog))
     fprog = struct.pack("HP", len(prog), ctypes.addressof(buf))
     sock.setsockopt(socket.SOL_SOCKET, _SO_ATTACH_FILTER, fprog)
@@ -377,12 +392,21 @@ class UdpMulticastIO:
         # description is python-can's business)
         self._sock = socket.socket(family, socket.SOCK_DGRAM, fileno=os.dup(fileno))
         self.fileno = self._sock.fileno()
-        if drop_own is not None:
-            try:
-                attach_echo_filter(self._sock, drop_own)
-                self.kernel_filter = True
-            except OSError:
-                pass                # no socket filters here: the callers' id checks do it
+        from lcmtypes.multicast import IP_MULTICAST_ALL, IPV6_MULTICAST_ALL
+        try:                        # only the memberships this socket made (lo)
+            if family == socket.AF_INET:
+                self._sock.setsockopt(socket.IPPROTO_IP, IP_MULTICAST_ALL, 0)
+            else:
+                self._sock.setsockopt(socket.IPPROTO_IPV6, IPV6_MULTICAST_ALL, 0)
+        except OSError:
+            pass
+        self.loopback_only = False  # the socket filter keeps only what came in on lo
+        try:
+            attach_echo_filter(self._sock, drop_own)
+            self.kernel_filter = drop_own is not None
+            self.loopback_only = True
+        except OSError:
+            pass                    # no socket filters here: the callers' id checks do it
         self._dest: Any = (group, port)
         self._unpack = msgpack.unpackb
         self._templates: dict[tuple[int, int, bool], _Template | None] = {}

@@ -60,7 +60,7 @@ BUSES = ROOT / "config" / "buses.toml"
 
 class HoldPlant:
     """Zero-cost plant for timing the CAN path: joints sit at their position command,
-    the feet carry the weight, the IMU is upright. ``hil sim --plant bench_can:HoldPlant``."""
+    the feet carry the weight, the IMU is upright. ``bench_can.py --sim-child`` runs it behind hil sim."""
 
     def __init__(self, weight_n: float = 784.8):
         self.time = 0.0
@@ -205,17 +205,30 @@ def _bench_files(tmp: Path, port_base: int) -> Path:
     return sim
 
 
+def sim_child(sim_cfg: str) -> int:
+    """The fake robot around the HoldPlant (hil sim's run(), as `hil sim` does)."""
+    from sim_target import hil_sim
+    cfg = hil_sim.load_sim_config(sim_cfg)
+    stop: list[int] = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    stats = hil_sim.run(cfg, lambda: bool(stop), factory=HoldPlant)
+    print(json.dumps(stats, separators=(",", ":")), flush=True)
+    return 0
+
+
 def udp_inner(ticks: int, plant_kind: str) -> int:
     """Inside the namespace: hil sim in a second process, RobotBus here."""
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         sim = _bench_files(tmp, 45101)
-        plant = ("sim_target.robot_sim:RobotSim" if plant_kind == "robot"
-                 else "bench_can:HoldPlant")
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(HERE)]))
         err = (tmp / "sim.stderr").open("w+")       # a file: no pipe to fill up
-        emu = subprocess.Popen([sys.executable, "-m", "sim_target.hil_sim", "--config",
-                                str(sim), "--plant", plant, "--idle-timeout", "10"],
+        # hil sim chooses among the project's plants only: the bench's own HoldPlant
+        # is handed to its run() by this script's --sim-child
+        argv = ([sys.executable, "-m", "sim_target.hil_sim", "--config", str(sim), "--plant",
+                 "robot_sim", "--idle-timeout", "10"] if plant_kind == "robot" else
+                [sys.executable, str(Path(__file__).resolve()), "--sim-child", str(sim)])
+        emu = subprocess.Popen(argv,
                                stdout=subprocess.PIPE, stderr=err, text=True,
                                env=env, cwd=ROOT)
         try:
@@ -366,9 +379,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-udp", action="store_true")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--udp-inner", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--sim-child", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.udp_inner:
         return udp_inner(a.ticks, a.plant)
+    if a.sim_child:
+        return sim_child(a.sim_child)
     t_start = time.monotonic()
     res: dict = {"ticks": a.ticks, "plant": a.plant, "load_avg": os.getloadavg()[0]}
     with tempfile.TemporaryDirectory() as d:

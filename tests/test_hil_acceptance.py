@@ -836,7 +836,8 @@ def test_killing_the_fake_robot_faults_within_20ms_of_bus_time_with_the_reason_i
     # missed a frame the listener saw just before the kill)
     assert STALE_TICKS - 1 <= ticks <= STALE_TICKS
     sd = _phase(scenario, "shutdown")
-    assert sd["rc"] == 0 and sd["summary"]["state"] == "exit" and sd["wall_s"] < 10
+    # the robot was killed: the controller ended in FAULT, and says so (exit 3)
+    assert sd["rc"] == 3 and sd["summary"]["state"] == "exit" and sd["wall_s"] < 10
 
 
 @pytest.mark.timeout(200)

@@ -501,7 +501,8 @@ class ControllerProcess:
             if not self.warmed_up and sm.state is State.INIT and robot.all_fresh():
                 self._warm_up(s)
         elif sm.monitored:
-            why = self.safety.check_devices(robot) or self.safety.check_sensors(s)
+            why = self.safety.check_devices(robot) or self.safety.check_sensors(
+                s, continuity=sm.output is Output.CONTROL)
             if why:
                 sm.fault(why)
         if sm.state in (State.SHUTDOWN, State.DAMPING):

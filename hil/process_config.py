@@ -122,6 +122,7 @@ LIMITS = {
     "safety.torque_saturation_ticks": (1, 10_000_000, "ticks"),
     "safety.max_tilt_rad": (0.05, 3.1416, "rad"),
     "safety.cp_fall_factor": (1.0, 20.0, "x d_inf"),
+    "safety.joint_jump_rad": (0.005, 1.0, "rad"),
     "lcm.telemetry_rate_hz": (0.1, 2000.0, "Hz"),
     "lcm.status_rate_hz": (0.1, 100.0, "Hz"),
     "lcm.queue_size": (1, 1_000_000, "messages"),

@@ -12,7 +12,12 @@ Checks:
   the driver, ...); a driver whose mode disagrees with the request beyond the retry
   (left it without a request: another sender's MOTOR_MODE, a restarted driver; or
   never took it);
-- sensors (READY ...): a non-finite value anywhere in the sample;
+- sensors (READY ...): a non-finite value anywhere in the sample; a joint whose
+  measured position moved between two fresh samples by more than its measured
+  velocity allows (twice the larger of the two velocities over the time between
+  them, plus ``joint_jump_rad``): the robot's state changed under the controller (a
+  plant reset of the fake robot, an encoder fault, a driver answering for another
+  joint), and every estimate built on the old state is wrong;
 - output (when the control core ran): non-finite command; |tau_ff| above the joint's
   torque limit; measured torque at >= 99 % of the limit for ``torque_saturation_ticks``
   consecutive ticks; a measured joint outside the model's range by more than
@@ -53,6 +58,7 @@ class SafetySpec:
     torque_saturation_ticks: int = 250   # |tau| >= 99 % of the limit this long => FAULT
     max_tilt_rad: float = 0.6            # pelvis z axis vs vertical (IMU)
     cp_fall_factor: float = 1.5          # x d_inf (see module docstring)
+    joint_jump_rad: float = 0.05         # allowed beyond what the measured velocity explains
 
 
 def capture_distance_inf(params: ControllerParams) -> float:
@@ -87,9 +93,14 @@ class SafetyMonitor:
         self._sat_lim = 0.99 * self.tau_lim
         self._sat = np.zeros(N_JOINTS, dtype=np.int64)
         self.checks = 0
+        self._prev: tuple[float, np.ndarray, np.ndarray] | None = None   # last fresh (t, q, |qd|)
+        # samples further apart than this are not compared (the stale-device check
+        # faults before; after INIT the first sample only starts the record)
+        self._max_gap_s = (spec.stale_ticks + 1) / params.rate_hz
 
     def reset(self) -> None:
         self._sat[:] = 0
+        self._prev = None
 
     # ----------------------------------------------------------------- inputs
     def check_devices(self, robot: RobotIO) -> str | None:
@@ -109,11 +120,19 @@ class SafetyMonitor:
             return "driver mode: " + ", ".join(f"{j} {why}" for j, why in wrong[:4])
         return None
 
-    def check_sensors(self, s: SensorData) -> str | None:
+    def check_sensors(self, s: SensorData, continuity: bool = True) -> str | None:
+        """Non-finite values; with ``continuity`` (the control core runs on the
+        samples: STAND, WALK, STOPPING) also the joint-jump check. Not in READY: the
+        motors are damped, nothing is built on the old samples, and the core starts
+        from the present one on the next stand (a fake robot reset there is the usual
+        way back after a fall)."""
         try:
             if np.isfinite(np.concatenate((s.q, s.qd, s.tau, s.ft_left.force, s.ft_left.torque,
                                            s.ft_right.force, s.ft_right.torque,
                                            s.imu.quat_wxyz, s.imu.gyro, s.imu.accel))).all():
+                if continuity:
+                    return self._check_continuity(s)
+                self._prev = None
                 return None
         except (ValueError, TypeError):     # odd shapes: the field-by-field check says
             pass
@@ -126,6 +145,29 @@ class SafetyMonitor:
                 what = JOINT_NAMES[i] if len(v) == N_JOINTS else f"[{i}]"
                 return f"non-finite sensor value: {name} {what} = {v[i]}"
         return None
+
+    def _check_continuity(self, s: SensorData) -> str | None:
+        if not s.fresh:
+            return None
+        q = np.asarray(s.q, dtype=float)
+        v = np.abs(np.asarray(s.qd, dtype=float))
+        prev, self._prev = self._prev, (float(s.t), q, v)
+        if prev is None:
+            return None
+        t0, q0, v0 = prev
+        dt = float(s.t) - t0
+        if not 0.0 < dt <= self._max_gap_s:
+            return None
+        jump = np.abs(q - q0)
+        allowed = 2.0 * np.maximum(v, v0) * dt + self.spec.joint_jump_rad
+        bad = jump > allowed
+        if not bad.any():
+            return None
+        i = int(np.argmax(jump - allowed))
+        self._prev = None                  # one report; the record restarts after clear
+        return (f"joint jump: {JOINT_NAMES[i]} moved {jump[i]:.3f} rad in {dt * 1e3:.0f} ms, "
+                f"its measured velocity allows {allowed[i]:.3f} rad (the robot's state changed "
+                "under the controller: plant reset, encoder fault?)")
 
     # ----------------------------------------------------------------- outputs
     def check_output(self, s: SensorData, cmd: JointCommands, tel: Telemetry) -> str | None:

@@ -1296,6 +1296,19 @@ class CanEmulator:
         if (self._prepared is None or self._prepared[0] != c) and self._prep_refused != c:
             self._prepare(c)
 
+    def plant_reset(self) -> None:
+        """The plant was replaced under the drivers (the fake robot's sim reset): every
+        joint a driver was holding in IMPEDANCE jumped to the fresh plant's pose
+        without being driven there, which a real driver sees as its encoder jumping.
+        Those drivers latch ENCODER and damp (cleared by CLEAR_FAULT, as any fault);
+        drivers in OFF / DAMPING drive nothing and carry on."""
+        for m in self.motors.values():
+            if m.mode == JointMode.IMPEDANCE:
+                m.fault = p.Fault.ENCODER
+                m.mode = int(JointMode.DAMPING)
+                m.status_due = True
+        self._invalidate()
+
     def close(self) -> None:
         for s in self.sides:
             s.fio.close()

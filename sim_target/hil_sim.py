@@ -319,6 +319,8 @@ def run(cfg: SimCanConfig, should_stop: Callable[[], bool] = lambda: False,
     out = out or sys.stdout
     plant = (factory or resolve_plant(cfg.plant))(**cfg.plant_args)
     emu = CanEmulator(plant, cfg.buses, cfg.emulator)
+    if isinstance(getattr(plant, "on_reset", None), list):
+        plant.on_reset.append(emu.plant_reset)   # a sim reset: the drivers see their joints jump
     from lcmtypes.multicast import confine_process_sockets
     # the buses and the plant's LCM exist now; the fake robot is local to its host (ttl 0,
     # hop limit 0): nothing may come in from another interface

@@ -14,10 +14,10 @@ and publishes ``sim_ground_truth_t`` on ``HUBO_SIM_TRUTH`` every ``1/gt_rate_hz`
 seconds of *simulation* time (deterministic in lock-step). Ground truth is for
 evaluation only; the controller never subscribes to it (no "cheater mode").
 
-Wiring, without touching ``hil_sim.py``: the plant factory of the sim config::
+Wiring: the plant of the sim config, by name (``sim_target.hil_sim.PLANTS``)::
 
     [plant]
-    factory = "sim_target.lcm_sim_bridge:bridged_robot_sim"
+    name = "bridged_robot_sim"
     args = { url = "udpm://239.255.76.67:7667?ttl=0", gt_rate_hz = 20.0, gantry = true }
 
 ``BridgedPlant`` wraps the plant (``RobotSim`` by default) and calls ``poll()`` at
@@ -130,6 +130,7 @@ class BridgedPlant:
                  log: Callable[[str], None] | None = None):
         self._factory = factory
         self.plant = factory()
+        self.on_reset: list[Callable[[], None]] = []   # told after every reset (the drivers)
         self.gantry = bool(gantry)
         self.on_gantry = self.gantry
         self._log = log or (lambda s: print(s, flush=True))
@@ -169,6 +170,8 @@ class BridgedPlant:
         self.plant = self._factory()
         self.plant.time = t
         self.on_gantry = self.gantry
+        for hook in self.on_reset:
+            hook()
 
     def __getattr__(self, name: str) -> Any:     # anything else: the wrapped plant
         if name in ("plant", "_factory"):
@@ -178,7 +181,7 @@ class BridgedPlant:
 
 def bridged_robot_sim(url: str = "", gt_rate_hz: float = 20.0, gantry: bool = True,
                       **robot_args: Any) -> BridgedPlant:
-    """Plant factory for ``hil sim`` ([plant] factory): ``RobotSim(**robot_args)``
+    """Plant factory for ``hil sim`` ([plant] name = "bridged_robot_sim"): ``RobotSim(**robot_args)``
     with the LCM bridge and the gantry."""
     from .robot_sim import RobotSim
     return BridgedPlant(lambda: RobotSim(**robot_args), url=url or None, gt_rate_hz=gt_rate_hz,

@@ -482,7 +482,7 @@ def test_plant_reset_under_a_running_controller_is_detected(tmp_path):
     r = h.phase(res, "reset")
     print(f"reset: {r}")
     assert r["ack"]["accepted"], r
-    assert r["before"]["state"] == "stand"
+    assert r["before"]["state"] == "walk"
     assert r["first_fault"] is not None, (
         f"the controller did not notice the plant reset within 2 s of controller time: states "
         f"{sorted(set(r['states']))}, fake robot fallen={r['truth_fallen']}, last truth "

@@ -288,10 +288,24 @@ def test_controller_error_faults_within_one_tick():
 def test_joint_limit_faults_within_one_tick():
     def edit(s):
         s.q[3] = 2.6           # l_knee range is 0 .. 2.4 rad
-    with rig(STAND_SCRIPT, wrap=lambda rb: Inject(rb, 100, edit)) as r:
+    # (a teleported knee is also a joint jump: that check is opened wide here)
+    with rig(STAND_SCRIPT, wrap=lambda rb: Inject(rb, 100, edit),
+             safety={"joint_jump_rad": 10.0}) as r:
         r.run_until(r.state_is(State.FAULT), 300, "FAULT")
         assert r.fault_tick() == 100
         assert r.proc.sm.fault_reason.startswith("joint limit: l_knee = 2.600 rad")
+        _safe_within_one_tick(r)
+
+
+def test_a_joint_jump_the_velocity_does_not_explain_faults_within_one_tick():
+    """The measured state changed under the controller (a plant reset, an encoder
+    fault): a knee 0.15 rad away from where it was 2 ms before, at rest."""
+    def edit(s):
+        s.q[9] += 0.15
+    with rig(STAND_SCRIPT, wrap=lambda rb: Inject(rb, 100, edit)) as r:
+        r.run_until(r.state_is(State.FAULT), 300, "FAULT")
+        assert r.fault_tick() == 100
+        assert r.proc.sm.fault_reason.startswith("joint jump: r_knee moved 0.15")
         _safe_within_one_tick(r)
 
 

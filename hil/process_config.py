@@ -171,9 +171,13 @@ def load_process_config(path: str | Path, *, clock: str | None = None,
     bus_path = buses if buses is not None else existing_file(_rel(base, cfg.buses),
                                                             f"{src}: buses")
     bus_cfg = load_bus_config(bus_path)
+    if cfg.lcm.max_ttl > 0 and not cfg.lcm.hmac_key_file:
+        raise ConfigError(f"{src}: lcm.max_ttl = {cfg.lcm.max_ttl} lets operator commands in "
+                          "from beyond this host: lcm.hmac_key_file is required with it")
     if cfg.lcm.hmac_key_file:
+        # the key is read when the controller starts (hil controller: a missing or short
+        # key is an error there); a config names it wherever the robot keeps it
         key = _rel(base, cfg.lcm.hmac_key_file)
-        read_hmac_key(key, f"{src}: lcm.hmac_key_file")
         cfg = dataclasses.replace(cfg, lcm=dataclasses.replace(cfg.lcm, hmac_key_file=str(key)))
     return LoadedConfig(cfg, params, bus_cfg, src)
 

@@ -376,7 +376,8 @@ class UdpMulticastIO:
     kind = "udp_multicast"
 
     def __init__(self, bus: can.BusABC, group: str, port: int, fd: bool = False,
-                 drop_own: str | None = None, rejected: dict[str, int] | None = None):
+                 drop_own: str | None = None, rejected: dict[str, int] | None = None,
+                 loopback_only: bool = True):
         import msgpack
         self.bus = bus
         self.fd = fd
@@ -402,9 +403,9 @@ class UdpMulticastIO:
             pass
         self.loopback_only = False  # the socket filter keeps only what came in on lo
         try:
-            attach_echo_filter(self._sock, drop_own)
+            attach_echo_filter(self._sock, drop_own, loopback_only)
             self.kernel_filter = drop_own is not None
-            self.loopback_only = True
+            self.loopback_only = loopback_only
         except OSError:
             pass                    # no socket filters here: the callers' id checks do it
         self._dest: Any = (group, port)

@@ -227,7 +227,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="only telemetry on this channel (default: any channel)")
     ap.add_argument("--t0", type=float_arg(0.0, 1e7, "s"), default=None, help="start time [s]")
     ap.add_argument("--t1", type=float_arg(0.0, 1e7, "s"), default=None, help="end time [s]")
-    args = ap.parse_args(argv)
+    try:
+        args = ap.parse_args(argv)
+    except SystemExit as e:            # bad option: argparse said which and why
+        return int(e.code or 0)
     if args.t0 is not None and args.t1 is not None and not args.t1 > args.t0:
         ap.error(f"--t1: must be > --t0 ({args.t0:g}), got {args.t1:g}")
     try:

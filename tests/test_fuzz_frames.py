@@ -260,7 +260,9 @@ def _python_can_view(raw: bytes) -> tuple | None:
 def test_fuzz_udp_transport():
     a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
     b.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-    io = fio.UdpMulticastIO(_SocketBus(b), "239.0.0.1", 9)
+    # (a socket pair has no interface: the filter that keeps only what came in on lo
+    # would drop every datagram in the kernel)
+    io = fio.UdpMulticastIO(_SocketBus(b), "239.0.0.1", 9, loopback_only=False)
     learned: list[bytes] = []
     stats = {"fed": 0, "frames": 0}
 

@@ -715,7 +715,8 @@ class ControllerProcess:
                                 malformed() if malformed is not None else 0,
                                 h.lease_id if h else 0, h.operator if h else "",
                                 self.lease.age_s() if h else 0.0, self.commands_refused,
-                                self.receiver.stats.auth_failures)
+                                self.receiver.stats.auth_failures,
+                                str(self.sm.transitions[-1]) if self.sm.transitions else "")
 
     def publish_status(self) -> None:
         self.publisher.submit_status(self.status())

@@ -336,16 +336,10 @@ class CommandReceiver:
         encoding with utime, seq and the tag zeroed."""
         utime, seq = m.utime, m.seq
         m.utime = m.seq = 0
-        has_auth = hasattr(m, "auth_len")
-        if has_auth:
-            alen, a = m.auth_len, m.auth
-            m.auth_len, m.auth = 0, b""
         try:
-            return m.encode()
+            return auth.untagged(m) if hasattr(m, "auth_len") else m.encode()
         finally:
             m.utime, m.seq = utime, seq
-            if has_auth:
-                m.auth_len, m.auth = alen, a
 
     def _refuse(self, rid: int, lease: int, why: str) -> None:
         self.stats.refused += 1

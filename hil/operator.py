@@ -544,6 +544,7 @@ def render_lines(m: ConsoleModel, now: float | None = None, width: int = 100) ->
         stale = f"   [status {age:.1f} s old]" if age > 1.0 else ""
         out.append(f"state: {st.state.upper():9s} t={st.t:8.3f} s  tick {st.tick}{stale}")
         out.append(f"fault: {st.fault_reason or '-'}")
+        out.append(f"last:  {st.last_transition or '-'}")
         lease = (f"held by {st.lease_operator or '?'} (lease {st.lease_id}, heartbeat "
                  f"{st.lease_age_s:.2f} s ago)" if st.lease_id else "nobody holds it")
         out.append(f"lease: {lease}; refused commands {st.commands_refused}, "

@@ -15,7 +15,8 @@ from lcmtypes.hubo_lcm import operator_command_t
 TAG_BYTES = 32
 
 
-def _untagged(m: operator_command_t) -> bytes:
+def untagged(m: operator_command_t) -> bytes:
+    """``m`` encoded without its tag (``m`` itself is left as it was)."""
     auth_len, auth = m.auth_len, m.auth
     m.auth_len, m.auth = 0, b""
     try:
@@ -26,7 +27,7 @@ def _untagged(m: operator_command_t) -> bytes:
 
 def sign(m: operator_command_t, key: bytes) -> operator_command_t:
     """Set ``m``'s tag for ``key`` (in place; returns ``m``)."""
-    tag = hmac.new(key, _untagged(m), hashlib.sha256).digest()
+    tag = hmac.new(key, untagged(m), hashlib.sha256).digest()
     m.auth_len, m.auth = TAG_BYTES, tag
     return m
 
@@ -37,7 +38,7 @@ def verify(m: operator_command_t, key: bytes) -> str | None:
         return "not authenticated (no HMAC tag; this controller requires one)"
     if m.auth_len != TAG_BYTES:
         return f"auth_len = {m.auth_len}: an HMAC-SHA256 tag has {TAG_BYTES} bytes"
-    want = hmac.new(key, _untagged(m), hashlib.sha256).digest()
+    want = hmac.new(key, untagged(m), hashlib.sha256).digest()
     if not hmac.compare_digest(want, bytes(m.auth)):
         return "wrong HMAC tag (another key, or the message was altered)"
     return None

@@ -103,6 +103,7 @@ def status_to_lcm(s: ControllerStatus, *, seq: int = 0,
     m.state_code = int(code)
     m.state = str(s.state)
     m.fault_reason = str(s.fault_reason)
+    m.last_transition = str(s.last_transition)
     m.n_devices = len(s.devices)
     m.device_names = [str(d.name) for d in s.devices]
     m.age_ticks = [int(d.age_ticks) for d in s.devices]
@@ -138,7 +139,8 @@ def status_from_lcm(m: controller_status_t) -> ControllerStatus:
                      m.lateness_us_p99, m.lateness_us_max, m.overruns)
     return ControllerStatus(m.state, code, m.fault_reason, devices, loop, m.t, m.tick,
                             m.telemetry_drops, m.frames_malformed, m.lease_id, m.lease_operator,
-                            m.lease_age_s, m.commands_refused, m.auth_failures)
+                            m.lease_age_s, m.commands_refused, m.auth_failures,
+                            m.last_transition)
 
 
 # ---------------------------------------------------------------- operator commands

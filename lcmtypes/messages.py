@@ -312,6 +312,7 @@ class ControllerStatus:
     lease_age_s: float = 0.0
     commands_refused: int = 0
     auth_failures: int = 0
+    last_transition: str = ""
 
 
 @dataclass

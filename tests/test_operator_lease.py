@@ -19,8 +19,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hil.control.types import (ImuData, JointCommands, JointMode, SensorData, Telemetry,
-                               Wrench)
+from hil.control.types import (JointCommands, JointMode, Telemetry)
 from hil.controller_process import ControllerProcess
 from hil.lcm_bridge import CommandClient
 from hil.operator_lease import ID_WINDOW, LeaseGate
@@ -28,7 +27,8 @@ from hil.process_config import load_process_config
 from hil.state_machine import State
 from lcmtypes import auth, channels, codec
 from lcmtypes.hubo_lcm import command_ack_t, operator_command_t
-from lcmtypes.messages import DeviceHealth, OperatorCommand, OperatorCommandKind as K
+from lcmtypes.messages import OperatorCommand, OperatorCommandKind as K
+from tests.test_hil_realtime import MemoryRobot as RealtimeMemoryRobot
 
 pytestmark = pytest.mark.timeout(120)
 ROOT = Path(__file__).resolve().parents[1]
@@ -134,30 +134,19 @@ class FakeCore:
         return self.cmd
 
 
-class MemoryRobot:
-    """A RobotIO that answers at once; records what the process sends the robot."""
+class MemoryRobot(RealtimeMemoryRobot):
+    """The loop tests' RobotIO that answers at once; records what the process sends
+    the robot."""
 
     def __init__(self):
-        z = np.zeros(12)
-        self.s = SensorData(0.0, z, z, z, Wrench.zero(), Wrench.zero(),
-                            ImuData(np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3)))
+        super().__init__()
         self.modes: list[int] = []          # per tick: mode of joint 0 as sent
         self.estops = 0
         self.clears = 0
 
-    def read(self, t): return self.s
     def write(self, cmd): self.modes.append(int(cmd.mode[0]))
     def estop(self): self.estops += 1
     def clear_faults(self, joints=None): self.clears += 1
-    def all_fresh(self): return True
-    def missing(self): return ()
-    def stale(self, k): return []
-    def latched(self, fresh_only=False): return {}
-    def conflict_reason(self): return None
-    def mode_mismatch(self): return []
-    def all_damping(self): return True
-    def status_devices(self): return [DeviceHealth("imu")]
-    def close(self): pass
 
     def powered(self) -> bool:
         """The last commands sent drive the motors. (Commands are drained after the
@@ -329,6 +318,9 @@ def test_losing_the_heartbeat_while_walking_stops_and_stands():
     assert r.state is State.WALK
     r.ticks(260)                              # 0.52 s without a heartbeat
     assert r.state in (State.STOPPING, State.STAND)
+    st = r.p.status()                         # what the operators see
+    assert "WALK -> STOPPING: operator lease lost" in st.last_transition or \
+        "STOPPING -> STAND" in st.last_transition
     r.ticks(50)
     assert r.state is State.STAND and r.robot.powered()
     why = [t.reason for t in r.p.sm.transitions if t.dst is State.STOPPING]

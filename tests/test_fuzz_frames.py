@@ -60,7 +60,8 @@ def _count(name: str, n: int) -> None:
 
 def _report(name: str) -> None:
     total = sum(COUNTS.values())
-    print(f"\nfuzz {name}: {COUNTS[name]} frames (all fuzz tests so far: {total})")
+    from tests.conftest import record_figure
+    record_figure(f"fuzz {name}: {COUNTS[name]} frames (all fuzz tests so far: {total})")
     assert COUNTS[name] >= MINIMUM[name], COUNTS
 
 

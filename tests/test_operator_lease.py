@@ -374,7 +374,7 @@ def test_the_client_signs_takes_and_heartbeats():
     client.close()
 
 
-def test_a_flood_of_commands_never_hides_an_estop(capsys):
+def test_a_flood_of_commands_never_hides_an_estop():
     """10,000 commands (garbage, non-holders, replays, oversized names) and then an
     e-stop, queued at once; the loop in real-time mode drains at most
     max_commands_per_tick commands per tick (a flood must not stall the tick). The
@@ -408,8 +408,8 @@ def test_a_flood_of_commands_never_hides_an_estop(capsys):
     assert r.p.receiver.stats.received == 10_000 + 2 + 2    # flood, take, stand, 2 e-stops
     assert r.robot.estops == 3                  # each e-stop acted on, none lost
     t = r.p.timer
-    with capsys.disabled():
-        print(f"\nflood: 10,002 commands queued at once, {per_tick} drained per tick: the "
+    from tests.conftest import record_figure
+    record_figure(f"flood: 10,002 commands queued at once, {per_tick} drained per tick: the "
               f"e-stop on its own channel acted on in tick {fast} of the flood; the one behind "
               f"the flood after {10_002 // per_tick} ticks; real-time loop overruns "
               f"{t.overruns} of {t.ticks} ticks; refused {r.p.commands_refused}, decode errors "
@@ -436,7 +436,24 @@ def test_random_operator_sequences(seq):
         _random_sequence(r, seq)
 
 
+class _Tally:
+    def __init__(self):
+        self.sequences = self.commands = 0
+
+    def __str__(self) -> str:
+        return (f"random operator sequences: {self.sequences} sequences, {self.commands} "
+                "commands, no exception, every refusal with a reason, e-stop -> ESTOP in 1 tick")
+
+
+TALLY = _Tally()
+
+
 def _random_sequence(r: Proc, seq) -> None:
+    if TALLY.sequences == 0:
+        from tests.conftest import record_figure
+        record_figure(TALLY)
+    TALLY.sequences += 1
+    TALLY.commands += len(seq)
     for i, (kind, lease, rid, wait, length) in enumerate(seq):
         r.raw(kind, lease, rid, steps=2, step_length=length,
               impulse_ns=10.0, push_direction="left", push_duration_s=0.1)

@@ -460,13 +460,13 @@ def test_controller_stopped_drivers_damp_and_stay_latched_until_clear(tmp_path):
 
 @pytest.mark.timeout(800)
 def test_realtime_stall_of_the_fake_robot_faults_and_damps(tmp_path):
-    # The precondition -- 1 s of standing in real time before the stall is injected --
+    # The precondition -- standing in real time before the stall is injected --
     # needs both CPUs of a 2-core machine for the two real-time processes; on a loaded
     # or stolen-from VM the pair sometimes faults before it (a watchdog TIMEOUT or a
     # stale device, while standing or before it: what the system must do then). Such a
-    # run says nothing about the stall,
-    # so it is run again, at most five times; the assertions below hold for the run
-    # that reached the stall, and every attempt is printed.
+    # run says nothing about the stall, so it is run again, at most five times; the
+    # assertions below hold for the run that reached the stall, and every attempt is
+    # printed.
     for attempt in range(5):
         res = _run("sim_stall", tmp_path / f"attempt{attempt}")
         if "stall" in res or "HarnessError" not in str(res.get("error", "")):

@@ -118,32 +118,40 @@ def driver_main(scenarios: dict[str, Callable[[Path, dict], None]], argv: list[s
 
 
 # ====================================================================== CAN tap
+def listen_on_buses(buses) -> tuple[list, list[socket.socket]]:
+    """A third member of every bus's multicast group (python-can's own socket set-up,
+    hop limit 0): the python-can buses (keep them: they own the sockets) and their
+    sockets, with deep receive buffers (lock-step runs faster than real time)."""
+    from can.interfaces.udp_multicast.bus import GeneralPurposeUdpMulticastBus
+    g = [GeneralPurposeUdpMulticastBus(b.channel, b.port, 0) for b in buses]
+    socks = [x._socket for x in g]
+    for s in socks:
+        for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+            if opt is None:
+                continue
+            try:
+                s.setsockopt(socket.SOL_SOCKET, opt, 8 << 20)
+                break
+            except OSError:
+                continue
+    return g, socks
+
+
 class CanTap:
     """A third member of every bus's multicast group (python-can's own socket set-up,
     hop limit 0): records every datagram with its bus and arrival time, and sends
     frames when asked. Datagrams are kept raw and decoded on demand."""
 
     def __init__(self, buses):
-        from can.interfaces.udp_multicast.bus import GeneralPurposeUdpMulticastBus
         self.buses = list(buses)
         self.names = [b.name for b in self.buses]
-        self._g = [GeneralPurposeUdpMulticastBus(b.channel, b.port, 0) for b in self.buses]
-        self._socks = [g._socket for g in self._g]
+        self._g, self._socks = listen_on_buses(self.buses)
         from lcmtypes.multicast import IP_MULTICAST_ALL, attach_filter, loopback_filter
         for s in self._socks:
             # the robot's buses as its processes hear them: only what is on lo (they
             # confine their sockets the same way), not the LAN's datagrams for the group
             s.setsockopt(socket.IPPROTO_IP, IP_MULTICAST_ALL, 0)
             attach_filter(s, loopback_filter())
-        for s in self._socks:          # lock-step runs faster than real time: deep buffers
-            for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
-                if opt is None:
-                    continue
-                try:
-                    s.setsockopt(socket.SOL_SOCKET, opt, 8 << 20)
-                    break
-                except OSError:
-                    continue
         self._index = {s.fileno(): i for i, s in enumerate(self._socks)}
         self.raw: list[tuple[int, int, bytes]] = []     # (bus index, monotonic ns, datagram)
         self._decoded: list[dict] = []

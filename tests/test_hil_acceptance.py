@@ -70,19 +70,9 @@ class CanSniffer:
     datagram with its arrival time, while ``recording``. Sends nothing."""
 
     def __init__(self, buses):
-        from can.interfaces.udp_multicast.bus import GeneralPurposeUdpMulticastBus
+        from tests.netns_harness import listen_on_buses
         self.names = [b.name for b in buses]
-        self._g = [GeneralPurposeUdpMulticastBus(b.channel, b.port, 0) for b in buses]
-        self._socks = [g._socket for g in self._g]
-        for s in self._socks:
-            for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
-                if opt is None:
-                    continue
-                try:
-                    s.setsockopt(socket.SOL_SOCKET, opt, 8 << 20)
-                    break
-                except OSError:
-                    continue
+        self._g, self._socks = listen_on_buses(buses)
         self._index = {s.fileno(): i for i, s in enumerate(self._socks)}
         self.frames: list[tuple[int, int, bytes]] = []   # (bus index, monotonic ns, datagram)
         self.counts = [0] * len(self._socks)             # datagrams per bus (always)

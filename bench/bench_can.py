@@ -49,7 +49,7 @@ from drivers import codec, dbc  # noqa: E402
 from drivers.bus_config import load_bus_config  # noqa: E402
 from drivers.factory import close_buses, open_buses  # noqa: E402
 from drivers.robot_bus import RobotBus  # noqa: E402
-from hil.control.types import (N_JOINTS, ImuData, JointCommands, JointMode,  # noqa: E402
+from robot.types import (N_JOINTS, ImuData, JointCommands, JointMode,  # noqa: E402
                                SensorData, Wrench)
 from sim_target.can_emulator import CanEmulator, EmulatorConfig  # noqa: E402
 
@@ -371,7 +371,7 @@ def _fmt_rt(name: str, r: dict) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hil.config import ArgParser, int_arg
+    from robot.options import ArgParser, int_arg
     ap = ArgParser(prog="bench_can.py", description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int_arg(10, 10_000_000, "ticks"), default=5000,
                     help="timed ticks per variant")

@@ -20,9 +20,9 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from hil.config import ArgParser, int_arg  # noqa: E402
+from robot.options import ArgParser, int_arg  # noqa: E402
 from hil.control.controller import WalkingController  # noqa: E402
-from hil.control.types import Gait, OperatorIntent  # noqa: E402
+from robot.types import Gait, OperatorIntent  # noqa: E402
 from hil.controller_config import load_controller_params  # noqa: E402
 from sim_target.robot_sim import RobotSim  # noqa: E402
 from sim_target.sensor_model import NoiseParams, SensorModel  # noqa: E402

@@ -63,8 +63,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hil import netns  # noqa: E402
-from hil.config import (ArgParser, dir_arg, float_arg, float_list_arg,  # noqa: E402
-                        path_arg)
+from robot.options import ArgParser, dir_arg, float_arg, float_list_arg, path_arg
 
 CONFIG = ROOT / "config"
 LCM_PORT = 7741

@@ -22,7 +22,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from hil.config import ArgParser, float_arg, int_arg  # noqa: E402
+from robot.options import ArgParser, float_arg, int_arg  # noqa: E402
 from hil.scenarios import ScenarioOptions, run_push, run_terrain  # noqa: E402
 
 PHASES = [0.05 + 0.1 * i for i in range(10)]

@@ -19,7 +19,7 @@ Example (``config/buses.toml``)::
     motors = ["l_hip_yaw", "l_hip_roll", "l_hip_pitch"]
 
 Node ids are not configured: they are the protocol's fixed node map (the DBC).
-Every error is a ``ConfigError`` (``hil.config``'s, the one class of every config
+Every error is a ``ConfigError`` (``robot.config``'s, the one class of every config
 file) naming the file, the field, the value and its limit; the limits and units of
 every number are in ``LIMITS``.
 """
@@ -32,10 +32,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-# hil.config is standard library only (checked by tests/test_config_limits.py): one
+# robot.config is standard library only (checked by tests/test_config_limits.py): one
 # ConfigError class and one loader for every config file of the project
-from hil.config import ConfigError, build, read_toml
-from hil.control.types import JOINT_NAMES
+from robot.config import ConfigError, build, read_toml
+from robot.types import JOINT_NAMES
 
 from . import protocol as p
 

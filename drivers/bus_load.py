@@ -159,7 +159,7 @@ def format_report(r: LoadReport) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hil.config import ArgParser, float_arg, path_arg
+    from robot.options import ArgParser, float_arg, path_arg
     ap = ArgParser(prog="hil bus-load", description="CAN bus budget per bus")
     ap.add_argument("--config", type=path_arg("file"), default=DEFAULT_CONFIG,
                     help="bus config TOML")

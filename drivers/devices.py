@@ -22,7 +22,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from hil.control.types import JOINT_NAMES, ImuData, JointMode, Wrench
+from robot.types import JOINT_NAMES, ImuData, JointMode, Wrench
 
 from . import codec
 from . import protocol as p

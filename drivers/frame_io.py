@@ -215,10 +215,10 @@ def echo_filter_program(drop_own: str, feedback_bit: int = 0x400) -> list[tuple[
 def loopback_prefix(prog: list[tuple[int, int, int, int]]) -> list[tuple[int, int, int, int]]:
     """``prog`` run only on datagrams received on ``lo``; the rest dropped. The buses
     are confined to the host (hop limit 0), and a LAN datagram for a bus's group can
-    reach a socket joined on ``lo`` (``lcmtypes.multicast``: IP_MULTICAST_ALL and
+    reach a socket joined on ``lo`` (``robot.multicast``: IP_MULTICAST_ALL and
     SO_REUSEPORT groups), so the socket filter checks the receiving interface first
     (the jumps of ``prog`` are relative: they stay valid behind the prefix)."""
-    from lcmtypes.multicast import loopback_filter
+    from robot.multicast import loopback_filter
     ld_ifindex, (jeq, _, _, lo), _, drop = loopback_filter()
     return [ld_ifindex, (jeq, 0, len(prog), lo), *prog, drop]
 
@@ -393,7 +393,7 @@ class UdpMulticastIO:
         # description is python-can's business)
         self._sock = socket.socket(family, socket.SOCK_DGRAM, fileno=os.dup(fileno))
         self.fileno = self._sock.fileno()
-        from lcmtypes.multicast import IP_MULTICAST_ALL, IPV6_MULTICAST_ALL
+        from robot.multicast import IP_MULTICAST_ALL, IPV6_MULTICAST_ALL
         try:                        # only the memberships this socket made (lo)
             if family == socket.AF_INET:
                 self._sock.setsockopt(socket.IPPROTO_IP, IP_MULTICAST_ALL, 0)

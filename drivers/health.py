@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from hil.control.types import JointMode
+from robot.types import JointMode
 
 from .errors import BusState
 from .protocol import Fault

@@ -21,7 +21,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
-from hil.control.types import JOINT_NAMES
+from robot.types import JOINT_NAMES
 
 NODE_BITS = 7
 NODE_MASK = (1 << NODE_BITS) - 1

@@ -56,7 +56,7 @@ from typing import Callable
 import can
 import numpy as np
 
-from hil.control.types import (N_JOINTS, ImuData, JointCommands, JointMode, SensorData,
+from robot.types import (N_JOINTS, ImuData, JointCommands, JointMode, SensorData,
                                Wrench)
 
 from . import codec

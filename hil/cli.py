@@ -9,8 +9,7 @@ import argparse
 import json
 import sys
 
-from .config import (IMAGE_SUFFIXES, ArgParser, float_arg, float_list_arg, int_arg,
-                     out_path_arg, path_arg)
+from robot.options import IMAGE_SUFFIXES, ArgParser, float_arg, float_list_arg, int_arg, out_path_arg, path_arg
 
 DIRECTIONS = ["left", "right", "forward", "backward"]
 # static bounds of the scenario options; the controller config's own limits (e.g.

@@ -16,7 +16,7 @@ import xml.etree.ElementTree as ET
 from drivers.protocol import MOTOR_CMD
 from hil.control.params import ControllerParams
 
-from .config import ROOT, ConfigError, config_path, existing_file, load
+from robot.config import ROOT, ConfigError, config_path, existing_file, load
 
 
 def _codec(field: str) -> tuple[float, float]:
@@ -131,7 +131,7 @@ def check_robot_model(model: str, what: str) -> None:
     if root != "mujoco":
         raise ConfigError(f"{what} = {model!r}: not an MJCF model (root element <{root}>, "
                           "expected <mujoco>)")
-    from hil.control.kinematics import SOLE_FRAMES, LegKinematics
+    from robot.kinematics import SOLE_FRAMES, LegKinematics
     try:
         kin = LegKinematics(model)
     except (RuntimeError, ValueError) as e:

@@ -92,10 +92,10 @@ from typing import Callable, Sequence  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from hil.config import ConfigError  # noqa: E402
+from robot.config import ConfigError  # noqa: E402
 from hil.control.controller import ControllerError, WalkingController  # noqa: E402
 from hil.control.params import ControllerParams  # noqa: E402
-from hil.control.types import JointCommands, SensorData  # noqa: E402
+from robot.types import JointCommands, SensorData  # noqa: E402
 from hil.process_config import (CLOCKS, LIMITS, LcmSpec, LoadedConfig, LoopSpec,  # noqa: E402,F401
                                 ProcessConfig, RealtimeSpec, check_lcm_url,
                                 effective_rx_deadline_ms, load_process_config, read_hmac_key,
@@ -407,7 +407,8 @@ class ControllerProcess:
                  out: Callable[[str], None] | None = None,
                  lease_clock: Callable[[], float] = time.monotonic,
                  hmac_key: bytes | None = None, estop_lc=None):
-        from hil.lcm_bridge import CommandReceiver, TelemetryPublisher
+        from lcmtypes.command_channel import CommandReceiver
+        from hil.lcm_bridge import TelemetryPublisher
         self.cfg = cfg
         self.clock = clock or cfg.loop.clock
         if self.clock not in CLOCKS:
@@ -921,7 +922,7 @@ DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "config" / "controller_pr
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from hil.config import ArgParser, float_arg, int_arg, lcm_url_arg, path_arg
+    from robot.options import ArgParser, float_arg, int_arg, lcm_url_arg, path_arg
     ap = ArgParser(prog="hil controller", description="fixed-rate controller process "
                                  "over the CAN buses (read, estimate, control, safety, write, LCM); "
                                  "exit 0 clean stop, 1 error, 2 bad arguments/config, 3 ended in "
@@ -1011,7 +1012,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return EXIT_ERROR
         proc = ControllerProcess(cfg, lc_cfg.params, robot, lc, script=script, out=say,
                                  hmac_key=hmac_key, estop_lc=estop_lc)
-        from lcmtypes.multicast import confine_process_sockets
+        from robot.multicast import confine_process_sockets
         # after the subscriptions and the buses exist; a ttl-0 URL: nothing may come in
         # from another interface either
         confined = confine_process_sockets(loopback_only=url_ttl(url) == 0)

@@ -50,7 +50,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from hil import netns
-from hil.config import IMAGE_SUFFIXES, ArgParser, dir_arg, float_arg, int_arg, out_path_arg
+from robot.options import IMAGE_SUFFIXES, ArgParser, dir_arg, float_arg, int_arg, out_path_arg
 from hil.push_recovery import PushRecovery
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -471,7 +471,7 @@ def _check_lcm_path(url: str, env: dict, remaining) -> dict:
 def _watch(lc, ctl: Child, remaining) -> None:
     """Script mode: wait for the controller to exit; a FAULT that lasts (the robot
     fell) ends the run early with SIGINT (stop cycles, damping, exit)."""
-    from hil.lcm_bridge import MessageCollector
+    from lcmtypes.command_channel import MessageCollector
     from lcmtypes import channels
     col = MessageCollector(lc, channels.STATUS, maxlen=4)
     fault_since = None
@@ -497,7 +497,7 @@ def _drive_over_lcm(lc, entries, ctl: Child, remaining, a) -> None:
     """LCM mode: evaluate the script here on the controller's telemetry and status,
     send each command like an operator (CommandClient, bounded ack wait): the lease is
     taken before the first command and renewed by heartbeats while the run lasts."""
-    from hil.lcm_bridge import CommandClient, MessageCollector
+    from lcmtypes.command_channel import CommandClient, MessageCollector
     from hil.operator import Observation, Script
     from lcmtypes import channels
     script = Script(entries)

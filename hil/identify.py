@@ -17,11 +17,10 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from hil.control.estimator import StateEstimator
-from hil.control.kinematics import LegKinematics
+from robot.kinematics import LegKinematics
 from hil.control.lip import omega
-from hil.control.types import N_JOINTS, JointCommands, JointMode
+from robot.types import N_JOINTS, JointCommands, JointMode
 from hil.controller_config import load_controller_params
-from sim_target.robot_sim import RobotSim
 
 
 @dataclass
@@ -49,6 +48,7 @@ class ComModelFit:
 
 
 def _response(freq: float, amplitude: float, p, kin: LegKinematics, periods: int = 5) -> complex:
+    from sim_target.robot_sim import RobotSim
     sim = RobotSim(com_height=p.com_height, step_width=p.gait.step_width)
     dt = p.dt
     s = sim.sensors(0.0)

@@ -36,8 +36,8 @@ from collections import Counter
 from pathlib import Path
 from typing import Sequence
 
-from hil.config import (IMAGE_SUFFIXES, ArgParser, ConfigError, check_lcm_url, dir_arg,
-                        float_arg, out_path_arg, regex_arg)
+from robot.config import ConfigError, check_lcm_url
+from robot.options import IMAGE_SUFFIXES, ArgParser, dir_arg, float_arg, out_path_arg, regex_arg
 from hil.netns import die_with_parent
 from lcmtypes import channels
 from lcmtypes.tools import ToolNotFound, find_tool

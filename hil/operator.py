@@ -61,7 +61,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
-from hil.config import ArgParser, float_arg, int_arg, lcm_url_arg, text_arg
+from robot.options import ArgParser, float_arg, int_arg, lcm_url_arg, text_arg
 from lcmtypes import channels
 from lcmtypes.messages import (LIMITS, CommandAck, CommandError, OperatorCommand,
                                OperatorCommandKind, PushParams, SimCommand, SimCommandKind)
@@ -233,7 +233,7 @@ def _lcm(url: str | None):
 def send_command(lc, cmd: OperatorCommand | SimCommand, timeout_s: float = 1.0,
                  retries: int = 2, client=None) -> CommandAck:
     """Publish ``cmd`` and return its ack (TimeoutError when none comes)."""
-    from hil.lcm_bridge import CommandClient
+    from lcmtypes.command_channel import CommandClient
     if client is not None:
         return client.send(cmd, timeout_s=timeout_s, retries=retries)
     kind = "operator" if isinstance(cmd, OperatorCommand) else "sim"
@@ -245,7 +245,7 @@ def send_command(lc, cmd: OperatorCommand | SimCommand, timeout_s: float = 1.0,
 
 
 def _key_file(s: str) -> bytes:
-    from hil.config import ConfigError
+    from robot.config import ConfigError
     from hil.process_config import read_hmac_key
     try:
         return read_hmac_key(s, "key file")
@@ -380,7 +380,7 @@ def _hold(client, lc, a, url: str) -> int:
 def _follow_walk(client, lc) -> None:
     """Keep the lease (heartbeats) until the controller's status says the walk is over;
     Ctrl-C sends stop and waits for it."""
-    from hil.lcm_bridge import MessageCollector
+    from lcmtypes.command_channel import MessageCollector
     col = MessageCollector(lc, channels.STATUS, maxlen=4)
     client.start_heartbeat(0.1)
     seen_walk, stopping = False, False
@@ -421,7 +421,7 @@ def cmd_main(argv: Sequence[str] | None = None, lc=None) -> int:
     except CommandError as e:
         print(f"hil cmd: error: {e}", file=sys.stderr)
         return EXIT_USAGE
-    from hil.lcm_bridge import CommandClient
+    from lcmtypes.command_channel import CommandClient
     url = channels.resolve_url(a.url)
     try:
         lc = lc if lc is not None else _lcm(a.url)
@@ -592,7 +592,7 @@ class ConsoleLink:
 
     def __init__(self, lc, model: ConsoleModel, ack_timeout_s: float = 3.0,
                  hmac_key: bytes | None = None, operator: str | None = None):
-        from hil.lcm_bridge import CommandClient, MessageCollector
+        from lcmtypes.command_channel import CommandClient, MessageCollector
         from lcmtypes import codec
         from lcmtypes.hubo_lcm import command_ack_t
         self.lc, self.m, self.codec = lc, model, codec

@@ -22,7 +22,7 @@ Pure logic over an injected clock (the controller process passes
   window an unseen id is admitted, so a command resent after its first copy was
   lost is not mistaken for a replay because heartbeats went on meanwhile. (An
   identical *retry* of a command that did arrive, same lease, id and content, is
-  answered with its first ack before it gets here: ``hil.lcm_bridge.CommandReceiver``.)
+  answered with its first ack before it gets here: ``lcmtypes.command_channel.CommandReceiver``.)
 """
 from __future__ import annotations
 

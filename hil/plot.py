@@ -19,7 +19,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from hil.control.types import Telemetry
+from robot.types import Telemetry
 
 __all__ = ["Fig8Series", "plot_fig8", "series_from_log", "main"]
 
@@ -215,7 +215,7 @@ def series_from_log(path: str | Path, channel: str | None = None) -> Fig8Series:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from hil.config import IMAGE_SUFFIXES, ArgParser, float_arg, out_path_arg, path_arg, text_arg
+    from robot.options import IMAGE_SUFFIXES, ArgParser, float_arg, out_path_arg, path_arg, text_arg
     ap = ArgParser(prog="hil plot", description="Plot a Fig. 8-style figure from an LCM log "
                    "(exit status 0 written, 2 bad arguments or an unreadable log).")
     ap.add_argument("logfile", type=path_arg("file"),

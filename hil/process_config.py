@@ -8,8 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hil.config import (LCM_SCHEMES, ConfigError, build, check_lcm_url,  # noqa: F401
-                        existing_file, read_toml, url_ttl)
+from robot.config import LCM_SCHEMES, ConfigError, build, check_lcm_url, existing_file, read_toml, url_ttl
 from hil.control.params import ControllerParams
 from hil.safety import SafetySpec
 from hil.state_machine import StateMachineSpec
@@ -201,7 +200,7 @@ def read_hmac_key(path: str | Path, what: str) -> bytes:
 def _check_ankle_torques(params: ControllerParams, safety: SafetySpec, src: str) -> None:
     """The core's ankle torque clamp may not exceed the safety's limit of that joint:
     the core would command torques the safety counts as saturation (and FAULTs on)."""
-    from hil.control.types import JOINT_NAMES
+    from robot.types import JOINT_NAMES
     for joint, clamp, field_name in (("ankle_pitch", params.servo.ankle_pitch_limit, "ankle_pitch_limit"),
                                      ("ankle_roll", params.servo.ankle_roll_limit, "ankle_roll_limit")):
         for side in ("l", "r"):

@@ -21,7 +21,7 @@ from typing import Protocol, Sequence
 
 from drivers import protocol as p
 from drivers.robot_bus import RobotBus
-from hil.control.types import JointCommands, JointMode, SensorData
+from robot.types import JointCommands, JointMode, SensorData
 from lcmtypes.messages import DeviceHealth as StatusDevice
 
 

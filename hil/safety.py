@@ -41,12 +41,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from hil.control.params import ControllerParams
-from hil.control.types import JOINT_NAMES, N_JOINTS, JointCommands, SensorData, Telemetry
+from robot.types import JOINT_NAMES, N_JOINTS, JointCommands, SensorData, Telemetry
 
 from .robot_io import RobotIO
 
 G = 9.81
-# the model's actuator ranges (sim_target/hubo.xml ctrlrange), one leg
+# the model's actuator ranges (robot/hubo.xml ctrlrange), one leg
 DEFAULT_TORQUE_LIMITS = (150.0, 300.0, 300.0, 300.0, 150.0, 100.0) * 2
 
 

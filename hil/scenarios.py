@@ -11,19 +11,20 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from hil.control.controller import ControllerError, WalkingController
 from hil.control.footsteps import LEFT, RIGHT, Phase
 from hil.control.params import ControllerParams
-from hil.control.types import Gait, OperatorIntent, Telemetry
+from robot.types import Gait, OperatorIntent, Telemetry
 from hil.push_recovery import PushRecovery
 from hil.controller_config import load_controller_params
-from sim_target.direct import DirectLoop
-from sim_target.robot_sim import RobotSim
-from sim_target.sensor_model import NoiseParams, SensorModel
-from sim_target.terrain import TerrainParams, random_blocks
+
+if TYPE_CHECKING:  # the simulator is imported when a scenario runs, never with this module
+    from sim_target.direct import DirectLoop
+    from sim_target.robot_sim import RobotSim
 
 DIRECTIONS = {"left": (0.0, 1.0), "right": (0.0, -1.0), "forward": (1.0, 0.0), "backward": (-1.0, 0.0)}
 ABLATIONS = ("none", "no-step-time", "no-step-position", "no-adjustors")
@@ -99,6 +100,9 @@ class Run:
             raise ValueError(f"--noise-scale must be in [0, 10], got {opts.noise_scale}")
         self.name, self.opts = name, opts
         self.p = params or controller_params(opts)
+        from sim_target.direct import DirectLoop
+        from sim_target.robot_sim import RobotSim
+        from sim_target.sensor_model import NoiseParams, SensorModel
         self.sim = RobotSim(payload_kg=opts.payload_kg, blocks=blocks, com_height=self.p.com_height,
                             step_width=self.p.gait.step_width)
         self.ctrl = WalkingController(self.p)
@@ -225,6 +229,7 @@ def run_terrain(block_height: float, steps: int, step_length: float = 0.15, opts
     opts = opts or ScenarioOptions()
     if not (math.isfinite(block_height) and 0.0 < block_height <= 0.1):
         raise ValueError(f"--block-height must be in (0, 0.1] m, got {block_height}")
+    from sim_target.terrain import TerrainParams, random_blocks
     tp = TerrainParams(block_height=block_height, x_end=max(1.0, steps * step_length + 0.3))
     blocks = random_blocks(tp, opts.seed)
     res = run_walk(steps, step_length, opts=opts, blocks=blocks, name="terrain")

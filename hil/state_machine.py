@@ -26,7 +26,7 @@ import enum
 from dataclasses import dataclass
 from typing import Callable
 
-from hil.control.types import Gait, OperatorIntent
+from robot.types import Gait, OperatorIntent
 from lcmtypes.messages import ControllerState, OperatorCommand, OperatorCommandKind as K
 
 

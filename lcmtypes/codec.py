@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from hil.control.types import ANKLE_INDEX, N_JOINTS, SensorData, Telemetry
+from robot.types import ANKLE_INDEX, N_JOINTS, SensorData, Telemetry
 from lcmtypes.hubo_lcm import (command_ack_t, controller_status_t, controller_telemetry_t,
                                operator_command_t, sim_command_t, sim_ground_truth_t)
 from lcmtypes.messages import (LIMITS, CommandAck, CommandLimits, ControllerState,

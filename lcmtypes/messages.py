@@ -1,7 +1,7 @@
 """Typed messages of the LCM interface (the wire forms are in ``hubo_lcm``; the
 conversions and the wire validation are in :mod:`lcmtypes.codec`).
 
-Telemetry itself is :class:`hil.control.types.Telemetry` (the control core's own
+Telemetry itself is :class:`robot.types.Telemetry` (the control core's own
 dataclass); what the core does not know (joint state, measured ankle torques,
 loop timing) travels next to it, see :class:`TelemetrySample`.
 
@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hil.control.types import Gait, OperatorIntent, Telemetry
+from robot.types import Gait, OperatorIntent, Telemetry
 
 
 class CommandError(ValueError):

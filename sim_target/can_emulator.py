@@ -77,7 +77,7 @@ from drivers.bus_config import BusConfig, DeviceSpec
 from drivers.errors import ERROR_KINDS, make_error_frame
 from drivers.factory import close_buses, open_buses
 from drivers.frame_io import F_ERROR, F_EXTENDED, R_EXTENDED, Frame, frame_io
-from hil.control.types import JOINT_NAMES, N_JOINTS, JointCommands, JointMode, SensorData
+from robot.types import JOINT_NAMES, N_JOINTS, JointCommands, JointMode, SensorData
 
 
 class Plant(Protocol):

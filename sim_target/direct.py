@@ -9,15 +9,14 @@ from __future__ import annotations
 
 from typing import Callable
 
-from hil.control.controller import WalkingController
-from hil.control.types import JointCommands, OperatorIntent
+from robot.types import Controller, JointCommands, OperatorIntent
 
 from .robot_sim import RobotSim
 from .sensor_model import SensorModel
 
 
 class DirectLoop:
-    def __init__(self, sim: RobotSim, controller: WalkingController, sensor_model: SensorModel):
+    def __init__(self, sim: RobotSim, controller: Controller, sensor_model: SensorModel):
         self.sim, self.ctrl, self.sensor_model = sim, controller, sensor_model
         self.dt = controller.dt
         self.t = 0.0

@@ -46,8 +46,9 @@ from typing import Any, Callable
 from drivers.bus_config import BusConfig, ConfigError, build, load_bus_config, read_toml
 from drivers.errors import ERROR_KINDS
 from drivers.protocol import MOTOR_FB, MOTOR_STATUS
-from hil.config import ArgParser, check_lcm_url, float_arg, int_arg, path_arg
-from hil.control.types import JointMode
+from robot.config import check_lcm_url
+from robot.options import ArgParser, float_arg, int_arg, path_arg
+from robot.types import JointMode
 
 from .can_emulator import (CanEmulator, DeviceFault, DriverSpec, EmulatorConfig,
                            ErrorFrameFault, FaultSpec, LatencySpec, NoiseSpec, Window)
@@ -321,7 +322,7 @@ def run(cfg: SimCanConfig, should_stop: Callable[[], bool] = lambda: False,
     emu = CanEmulator(plant, cfg.buses, cfg.emulator)
     if isinstance(getattr(plant, "on_reset", None), list):
         plant.on_reset.append(emu.plant_reset)   # a sim reset: the drivers see their joints jump
-    from lcmtypes.multicast import confine_process_sockets
+    from robot.multicast import confine_process_sockets
     # the buses and the plant's LCM exist now; the fake robot is local to its host (ttl 0,
     # hop limit 0): nothing may come in from another interface
     confined = confine_process_sockets(loopback_only=True)

@@ -35,7 +35,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from hil.control.types import JointCommands, JointMode, SensorData
+from robot.types import JointCommands, JointMode, SensorData
 from lcmtypes import channels, codec
 from lcmtypes.messages import GroundTruth, SimCommand, SimCommandKind
 
@@ -46,7 +46,7 @@ class LcmSimBridge:
                  log: Callable[[str], None] | None = None):
         import lcm
 
-        from hil.lcm_bridge import CommandReceiver
+        from lcmtypes.command_channel import CommandReceiver
         if not (math.isfinite(gt_rate_hz) and gt_rate_hz >= 0):
             raise ValueError(f"gt_rate_hz must be >= 0 (0 = no ground truth), got {gt_rate_hz}")
         self.plant = plant

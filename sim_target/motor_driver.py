@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hil.control.types import JointCommands, JointMode
+from robot.types import JointCommands, JointMode
 
 
 class MotorDriverBank:

@@ -8,19 +8,18 @@ The plant interface used by direct mode and by the CAN emulator:
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
-from hil.control.kinematics import LegKinematics
-from hil.control.types import JOINT_NAMES, ImuData, JointCommands, SensorData, Wrench
+from robot import MODEL_PATH
+from robot.kinematics import LegKinematics
+from robot.types import JOINT_NAMES, ImuData, JointCommands, SensorData, Wrench
 
 from .motor_driver import MotorDriverBank
 from .terrain import Block, blocks_mjcf
 
-MODEL_PATH = os.path.join(os.path.dirname(__file__), "hubo.xml")
 SOLE_GEOMS = ("l_sole_geom", "r_sole_geom")
 
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hil.control.types import ImuData, SensorData, Wrench
+from robot.types import ImuData, SensorData, Wrench
 
 
 @dataclass(frozen=True)

@@ -146,7 +146,7 @@ class CanTap:
         self.buses = list(buses)
         self.names = [b.name for b in self.buses]
         self._g, self._socks = listen_on_buses(self.buses)
-        from lcmtypes.multicast import IP_MULTICAST_ALL, attach_filter, loopback_filter
+        from robot.multicast import IP_MULTICAST_ALL, attach_filter, loopback_filter
         for s in self._socks:
             # the robot's buses as its processes hear them: only what is on lo (they
             # confine their sockets the same way), not the LAN's datagrams for the group
@@ -300,7 +300,7 @@ class Operator:
     def __init__(self, url: str):
         import lcm
 
-        from hil.lcm_bridge import CommandClient, MessageCollector
+        from lcmtypes.command_channel import CommandClient, MessageCollector
         from lcmtypes import channels
         self.lc = lcm.LCM(url)
         self._status = MessageCollector(self.lc, channels.STATUS)

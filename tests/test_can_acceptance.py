@@ -39,7 +39,7 @@ import numpy as np
 import pytest
 
 from drivers.protocol import Fault
-from hil.control.types import JOINT_NAMES, JointCommands, JointMode
+from robot.types import JOINT_NAMES, JointCommands, JointMode
 from sim_target.robot_sim import RobotSim
 from tests.test_can_netns import _netns_available, _run_in_netns
 from tests.test_can_robot_bus import rig, run
@@ -83,7 +83,7 @@ def _hold(q: np.ndarray, kp: float = 5000.0, kd: float = 40.0) -> JointCommands:
 
 def _weights() -> tuple[float, float]:
     """(total weight, weight above the F/T sensors) from the MuJoCo model."""
-    m = mujoco.MjModel.from_xml_path(str(ROOT / "sim_target" / "hubo.xml"))
+    m = mujoco.MjModel.from_xml_path(str(ROOT / "robot" / "hubo.xml"))
     g = -float(m.opt.gravity[2])
     total = float(m.body_subtreemass[0])
     soles = sum(float(m.body_subtreemass[m.body(n).id]) for n in ("l_sole", "r_sole"))

@@ -34,7 +34,7 @@ from drivers import codec
 from drivers import frame_io as fio
 from drivers import protocol as p
 from drivers.errors import ERROR_KINDS, make_error_frame
-from hil.control.types import JointMode
+from robot.types import JointMode
 from tests.test_can_netns import ROOT, _netns_available, _run_in_netns
 from tests.test_can_robot_bus import DT, impedance, rig, run
 
@@ -203,7 +203,7 @@ UDP_SCRIPT = textwrap.dedent(r'''
     from drivers.errors import ERROR_KINDS, make_error_frame
     from drivers.factory import open_buses, close_buses
     from drivers.robot_bus import RobotBus
-    from hil.control.types import JointCommands, JointMode
+    from robot.types import JointCommands, JointMode
     from sim_target.can_emulator import CanEmulator, EmulatorConfig
     from tests.test_can_fakeplant import FakePlant
 

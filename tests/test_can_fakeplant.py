@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hil.control.types import (N_JOINTS, ImuData, JointCommands, JointMode, SensorData,
+from robot.types import (N_JOINTS, ImuData, JointCommands, JointMode, SensorData,
                                Wrench)
 
 INERTIA = 0.2        # kg m^2 per joint

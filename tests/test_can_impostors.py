@@ -29,7 +29,7 @@ from drivers import protocol as p
 from drivers.factory import close_buses, open_buses
 from drivers.robot_bus import CONFLICT_QUIET_TICKS, RobotBus
 from hil.control.params import ControllerParams
-from hil.control.types import JOINT_NAMES, JointMode
+from robot.types import JOINT_NAMES, JointMode
 from hil.robot_io import CanRobotIO
 from hil.safety import SafetyMonitor, SafetySpec
 from sim_target.can_emulator import (CONFLICT_EVIDENCE, CanEmulator, DeviceFault,
@@ -45,7 +45,7 @@ LEG_L_LOWER = ("l_knee", "l_ankle_pitch", "l_ankle_roll")
 
 def monitor() -> SafetyMonitor:
     """The controller's device checks (joint ranges are not what is tested here)."""
-    params = ControllerParams(robot_model="sim_target/hubo.xml")
+    params = ControllerParams(robot_model="robot/hubo.xml")
     return SafetyMonitor(SafetySpec(), params, -np.full(12, 9.0), np.full(12, 9.0))
 
 

@@ -26,7 +26,7 @@ HOST_SCRIPT = textwrap.dedent(r'''
     import numpy as np
     from drivers.bus_config import load_bus_config
     from drivers.robot_bus import RobotBus
-    from hil.control.types import JointCommands, JointMode
+    from robot.types import JointCommands, JointMode
 
     sim_cfg, buses_cfg, ticks = sys.argv[1], sys.argv[2], int(sys.argv[3])
     from tests.test_can_netns import fake_sim_argv

@@ -21,7 +21,7 @@ from drivers.bus_config import load_bus_config
 from drivers.errors import BusState
 from drivers.factory import close_buses, open_buses
 from drivers.robot_bus import RobotBus
-from hil.control.types import JOINT_NAMES, JointCommands, JointMode
+from robot.types import JOINT_NAMES, JointCommands, JointMode
 from hil.robot_io import CanRobotIO
 from sim_target.can_emulator import (CanEmulator, DeviceFault, EmulatorConfig,
                                      ErrorFrameFault, FaultSpec, LatencySpec, NoiseSpec,

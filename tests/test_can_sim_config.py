@@ -15,7 +15,7 @@ import pytest
 
 from drivers.bus_config import ConfigError, load_bus_config
 from drivers.robot_bus import RobotBus
-from hil.control.types import JointCommands, JointMode
+from robot.types import JointCommands, JointMode
 from sim_target import hil_sim
 from tests.test_can_fakeplant import FakePlant
 

@@ -3,7 +3,7 @@ import re
 
 import pytest
 
-from hil.config import ConfigError, config_path
+from robot.config import ConfigError, config_path
 from hil.controller_config import load_controller_params
 
 

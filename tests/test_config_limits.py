@@ -19,8 +19,9 @@ import pytest
 
 from drivers import bus_config
 from drivers.protocol import MOTOR_CMD, MOTOR_FB
-from hil import config, controller_config, process_config
-from hil.config import ConfigError, build, limit_text, missing_limits
+from hil import controller_config, process_config
+from robot import config
+from robot.config import ConfigError, build, limit_text, missing_limits
 from hil.control.params import ControllerParams
 from sim_target import hil_sim
 
@@ -115,8 +116,8 @@ def test_one_config_error_class_and_drivers_do_not_load_the_control_core():
                        timeout=60)
     assert r.returncode == 0, r.stderr
     loaded = json.loads(r.stdout.replace("'", '"'))
-    # the shared vocabulary (joint names) and the stdlib-only config module, nothing else
-    assert set(loaded) <= {"hil", "hil.config", "hil.control", "hil.control.types"}, loaded
+    # the shared vocabulary is robot/: nothing of hil is loaded
+    assert loaded == [], loaded
 
 
 # ---------------------------------------------------------------- every limit holds

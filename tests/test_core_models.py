@@ -7,11 +7,11 @@ from scipy.integrate import solve_ivp
 
 from hil.control.com_input_model import ComInputModel
 from hil.control.estimator import lip_matrices, steady_state_gain
-from hil.control.kinematics import LegKinematics
+from robot.kinematics import LegKinematics
 from hil.control.lip import omega
 from hil.control.support_polygon import SoleGeometry, SupportPolygon
 from hil.control.zmp_distributor import distribute, distribution_ratio, to_foot_frame
-from hil.config import ROOT
+from robot.config import ROOT
 
 W = omega(0.9)
 
@@ -106,7 +106,7 @@ def test_kalman_velocity_beats_finite_difference():
 
 
 def test_ik_reaches_com_and_feet_targets():
-    kin = LegKinematics(f"{ROOT}/sim_target/hubo.xml")
+    kin = LegKinematics(f"{ROOT}/robot/hubo.xml")
     q0 = np.zeros(12)
     q0[[3, 9]] = 0.6
     q0[[2, 8]] = q0[[4, 10]] = -0.3

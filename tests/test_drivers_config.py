@@ -13,7 +13,7 @@ import pytest
 from drivers import factory
 from drivers import protocol as p
 from drivers.bus_config import ConfigError, load_bus_config, parse_bus_config
-from hil.control.types import JOINT_NAMES
+from robot.types import JOINT_NAMES
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ["buses.toml", "buses_robot.toml", "buses_fd.toml"]

@@ -36,7 +36,7 @@ from drivers import frame_io as fio
 from drivers import protocol as p
 from drivers.factory import close_buses, open_buses
 from drivers.robot_bus import RobotBus
-from hil.control.types import JointMode
+from robot.types import JointMode
 from sim_target.can_emulator import CanEmulator, EmulatorConfig
 from tests.test_can_fakeplant import FakePlant
 from tests.test_can_robot_bus import base_config

@@ -276,7 +276,7 @@ class Operator:
     def __init__(self, url: str):
         import lcm
 
-        from hil.lcm_bridge import CommandClient, MessageCollector
+        from lcmtypes.command_channel import CommandClient, MessageCollector
         from lcmtypes import channels
         self.lc = lcm.LCM(url)
         self._status = MessageCollector(self.lc, channels.STATUS)

@@ -23,9 +23,9 @@ from drivers import protocol as p
 from drivers.factory import close_buses, open_buses
 from drivers.robot_bus import RobotBus
 from hil.control.controller import ControllerError
-from hil.control.types import JointMode
+from robot.types import JointMode
 from hil.controller_process import ControllerProcess, load_process_config
-from hil.lcm_bridge import MessageCollector
+from lcmtypes.command_channel import MessageCollector
 from hil.operator import parse_script
 from hil.robot_io import CanRobotIO
 from hil.state_machine import State

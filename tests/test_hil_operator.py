@@ -11,8 +11,8 @@ import lcm
 import numpy as np
 import pytest
 
-from hil.control.types import JointCommands, JointMode, Telemetry
-from hil.lcm_bridge import MessageCollector
+from robot.types import JointCommands, JointMode, Telemetry
+from lcmtypes.command_channel import MessageCollector
 from hil.operator import (ConsoleModel, Observation, Script, ScriptError, cmd_main,
                           console_main, key_to_command, parse_script, render_lines)
 from lcmtypes import channels, codec

@@ -16,8 +16,8 @@ import lcm
 import numpy as np
 import pytest
 
-from hil.config import ConfigError
-from hil.control.types import ImuData, JointCommands, SensorData, Wrench
+from robot.config import ConfigError
+from robot.types import ImuData, JointCommands, SensorData, Wrench
 from hil.controller_process import (AbsoluteSleeper, ControllerProcess, Histogram,
                                     effective_rx_deadline_ms, load_process_config)
 from hil.state_machine import State
@@ -231,8 +231,8 @@ def _write(tmp_path, text: str) -> Path:
 def test_config_errors_name_the_field_and_the_limit(tmp_path, edit, words):
     p = _write(tmp_path, edit)
     (tmp_path / "controller.toml").write_text((ROOT / "config" / "controller.toml").read_text()
-                                              .replace('"sim_target/hubo.xml"',
-                                                       f'"{ROOT / "sim_target" / "hubo.xml"}"'))
+                                              .replace('"robot/hubo.xml"',
+                                                       f'"{ROOT / "robot" / "hubo.xml"}"'))
     (tmp_path / "buses.toml").write_text((ROOT / "config" / "buses.toml").read_text())
     with pytest.raises(ConfigError) as e:
         load_process_config(p)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from hil.control.types import Gait
+from robot.types import Gait
 from hil.state_machine import Output, State, StateMachine, StateMachineSpec
 from lcmtypes.messages import ControllerState, OperatorCommand, OperatorCommandKind as K, PushParams
 

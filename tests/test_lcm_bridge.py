@@ -7,8 +7,9 @@ import lcm
 import numpy as np
 import pytest
 
-from hil.control.types import Telemetry
-from hil.lcm_bridge import CommandClient, CommandReceiver, MessageCollector, TelemetryPublisher
+from robot.types import Telemetry
+from lcmtypes.command_channel import CommandClient, CommandReceiver, MessageCollector
+from hil.lcm_bridge import TelemetryPublisher
 from lcmtypes import channels, codec
 from lcmtypes.hubo_lcm import operator_command_t
 from lcmtypes.messages import (CommandAck, ControllerStatus, GroundTruth, LoopTiming,

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from hil.control.types import (ANKLE_INDEX, Gait, ImuData, N_JOINTS, SensorData, Telemetry,
+from robot.types import (ANKLE_INDEX, Gait, ImuData, N_JOINTS, SensorData, Telemetry,
                                Wrench)
 from lcmtypes import codec
 from lcmtypes.hubo_lcm import (controller_telemetry_t, operator_command_t, sim_command_t)

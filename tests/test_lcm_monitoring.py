@@ -55,7 +55,7 @@ def run_in_namespace(code: str, timeout: float = 40.0) -> subprocess.CompletedPr
 CHILD = textwrap.dedent("""
     import os, re, signal, subprocess, sys
     import lcm, numpy as np
-    from hil.control.types import Telemetry
+    from robot.types import Telemetry
     from hil.lcm_bridge import TelemetryPublisher
     from hil.monitoring import sync_log
     from lcmtypes import codec, channels

@@ -19,9 +19,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hil.control.types import (JointCommands, JointMode, Telemetry)
+from robot.types import (JointCommands, JointMode, Telemetry)
 from hil.controller_process import ControllerProcess
-from hil.lcm_bridge import CommandClient
+from lcmtypes.command_channel import CommandClient
 from hil.operator_lease import ID_WINDOW, LeaseGate
 from hil.process_config import load_process_config
 from hil.state_machine import State
@@ -488,7 +488,7 @@ def test_a_lease_that_did_not_command_the_walk_does_not_stop_it():
 
 
 def test_a_lan_reachable_config_requires_the_hmac_key(tmp_path, capsys):
-    from hil.config import ConfigError
+    from robot.config import ConfigError
     from hil.controller_process import main
     text = CONFIG.read_text().replace('controller = "controller.toml"',
                                       f'controller = "{ROOT / "config" / "controller.toml"}"')

@@ -5,7 +5,7 @@ import lcm
 import numpy as np
 import pytest
 
-from hil.control.types import Telemetry
+from robot.types import Telemetry
 from hil.plot import Fig8Series, main, plot_fig8, series_from_log
 from lcmtypes import channels, codec
 from lcmtypes.messages import PushParams, SimCommand, SimCommandKind

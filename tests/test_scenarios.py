@@ -148,7 +148,7 @@ def test_inward_push_of_20_ns_needs_the_lift_off_hold(tmp_path):
     r = run_push("right", 20.0, inward=True, opts=ScenarioOptions())
     assert r.extra["pushed"] and r.survived, r.reason
     assert r.extra["max_delta_t_s"] > 0.1          # the hold is counted in the step's delta_t
-    from hil.config import config_path
+    from robot.config import config_path
     src = open(config_path("controller.toml")).read()
     assert "\nliftoff_hold_max = 0.6 " in src
     cfg = tmp_path / "controller.toml"
@@ -182,7 +182,7 @@ def test_lateral_push_of_45_ns_at_mid_single_support_survives_and_needs_the_roll
     r = run_push("left", 45.0, opts=ScenarioOptions())
     assert r.extra["pushed"] and r.survived, r.reason
     assert r.extra["max_delta_xi_eos_m"][1] > 0.2            # caught by a wide step
-    from hil.config import config_path
+    from robot.config import config_path
     src = open(config_path("controller.toml")).read()
     assert "\nswing_roll_compensation = true " in src
     cfg = tmp_path / "controller.toml"

@@ -27,14 +27,14 @@ from .cps import CapturePointEndOfStepController
 from .cpt import CapturePointTracking
 from .estimator import Estimate, StateEstimator
 from .footsteps import LEFT, RIGHT, FootstepPlan, Phase
-from .kinematics import LegKinematics
+from robot.kinematics import LegKinematics
 from .lip import omega
 from .params import ControllerParams
 from .step_adjustment import StepAdjustor
 from .support_polygon import SupportPolygon
 from .swing_roll import RollFilter, swing_lift
 from .swing_trajectory import SwingTrajectory
-from .types import (ANKLE_INDEX, N_JOINTS, Gait, JointCommands, JointMode, JOINT_NAMES, OperatorIntent,
+from robot.types import (ANKLE_INDEX, N_JOINTS, Gait, JointCommands, JointMode, JOINT_NAMES, OperatorIntent,
                     SensorData, Telemetry)
 from .zmp_controller import ZmpController
 from .zmp_distributor import ankle_joint_torques, distribute, limit_to_sole, to_foot_frame

@@ -28,8 +28,8 @@ from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 from scipy.linalg import expm
 
-from .kinematics import KinematicState
-from .types import SensorData, Wrench
+from robot.kinematics import KinematicState
+from robot.types import SensorData, Wrench
 
 Vec3 = tuple[float, float, float]
 

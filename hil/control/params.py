@@ -1,4 +1,4 @@
-"""Typed parameters of the control core (loaded and validated by hil.config)."""
+"""Typed parameters of the control core (loaded and validated by robot.config)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field

@@ -13,7 +13,7 @@ class controller_telemetry_t(object):
     Fig. 8 of Jeong et al. plus estimator, feet, ankle torques, joints and timing.
     World frame x forward, y left, z up; SI units (m, rad, N*m, s) unless a name
     says otherwise. Vectors [2] are (x, y); [3] are (x, y, z).
-    Joint arrays follow hil.control.types.JOINT_NAMES (l_hip_yaw .. r_ankle_roll);
+    Joint arrays follow robot.types.JOINT_NAMES (l_hip_yaw .. r_ankle_roll);
     ankle arrays follow ANKLE_JOINTS (l_ankle_pitch, l_ankle_roll, r_ankle_pitch,
     r_ankle_roll).
     """

@@ -5,7 +5,7 @@ what goes out (joint commands). The same dataclasses are used by direct mode
 Conventions (everywhere in the project):
 - world frame x forward, y left, z up; SI units (m, rad, N, N*m, s);
 - joint order is ``JOINT_NAMES``; a joint's positive direction is the right-hand
-  rotation about its axis in the model (``sim_target/hubo.xml``);
+  rotation about its axis in the model (``robot/hubo.xml``);
 - a foot wrench is the wrench the ground exerts on the robot through that sole,
   measured at the F/T sensor origin and expressed in the sensor (sole) frame:
   ``force[2] > 0`` when the foot is loaded.
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -130,3 +131,12 @@ class Telemetry:
     ankle_tau_des: np.ndarray = field(default_factory=lambda: np.zeros(4))
     zmp_alpha: float = 0.5
     steps_completed: int = 0
+
+
+class Controller(Protocol):
+    """What a loop drives each control period (``hil.control.WalkingController``): the
+    simulator's direct mode and the controller process depend on this, not on the core."""
+
+    dt: float     # s, control period
+
+    def step(self, sensors: SensorData, intent: OperatorIntent) -> JointCommands: ...

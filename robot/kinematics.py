@@ -16,7 +16,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg import lapack
 
-from .types import N_JOINTS
+from robot.types import N_JOINTS
 
 SOLE_FRAMES = ("l_sole_center", "r_sole_center")
 

@@ -8,9 +8,14 @@ The set: the README's direct-mode scenarios, the paper's pushes (30 Ns lateral b
 sides, 20 Ns sagittal both ways), the 45 Ns pushes, terrain seeds 0-4 of 2-cm blocks,
 the noise bench's pushes over noise seeds 0-9 (what `bench_push.py noise --seeds 10`
 runs), and the lock-step HIL runs (`hil run`, a push over CAN). Every run is a `hil`
-process with `--json`; its last line is kept minus the wall-clock keys (which are the
-only keys that may differ between two runs of one commit). `compare` exits 1 and names
-every differing key; `--rename` maps a key renamed on purpose (the CLI vocabulary).
+process with `--json`; its last line is kept minus the wall-clock keys and paths.
+`compare` exits 1 and names every differing key; `--rename` maps a key renamed on
+purpose (the CLI vocabulary).
+
+The direct-mode runs are deterministic: compared bit for bit. The lock-step HIL runs
+are not, on a loaded machine: a reply later than the bus's `rx_deadline_ms` is a missed
+tick for the controller, and `hil run` sends its operator commands by wall clock, so
+the tick they land on varies. Of those runs only the outcome is compared (`OUTCOME`).
 """
 from __future__ import annotations
 
@@ -22,7 +27,9 @@ import sys
 from concurrent.futures import ThreadPoolExecutor
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-WALL_KEYS = {"wall_time_s", "wall_s", "loop", "elapsed_s"}
+WALL_KEYS = {"wall_time_s", "wall_s", "loop", "elapsed_s", "log", "workdir"}
+TIMING_DEPENDENT = ("hil-", "can-")      # run names whose figures depend on the machine's load
+OUTCOME = ("survived", "fault_reason", "ok", "error")
 NOISY_PUSHES = [("left", 30, False), ("right", 30, False), ("forward", 20, False), ("left", 35, False),
                 ("right", 35, False), ("forward", 30, False), ("left", 20, True), ("right", 20, True)]
 
@@ -91,12 +98,15 @@ def compare(a_path: str, b_path: str, renames: list[str]) -> int:
             continue
         x = {ren.get(k, k): v for k, v in a[name].items()}
         y = b[name]
+        if name.startswith(TIMING_DEPENDENT):
+            x = {k: v for k, v in x.items() if k in OUTCOME}
+            y = {k: v for k, v in y.items() if k in OUTCOME}
         for k in sorted(set(x) | set(y)):
             if x.get(k, "<absent>") != y.get(k, "<absent>"):
                 print(f"{name}.{k}: {x.get(k, '<absent>')!r} -> {y.get(k, '<absent>')!r}")
                 diffs += 1
-    same = sum(1 for n in a if n in b and {ren.get(k, k): v for k, v in a[n].items()} == b[n])
-    print(f"{same}/{len(set(a) | set(b))} runs identical; {diffs} differences")
+    print(f"{len(set(a) | set(b))} runs; {diffs} differences "
+          f"(runs named {', '.join(p + '*' for p in TIMING_DEPENDENT)}: outcome only)")
     return 1 if diffs else 0
 
 

@@ -21,7 +21,7 @@ may hand a LAN datagram to a socket of the group whatever that socket's membersh
 datagrams with the option off). ``loopback_only`` therefore also attaches a classic-BPF socket filter
 that keeps only datagrams received on ``lo`` (the ancillary load of the receiving
 interface's index) to every such socket that has no filter yet; the udp_multicast
-buses have a filter of their own (``drivers.frame_io``), which checks the same.
+buses have a filter of their own (``drivers.echo_filter``), which checks the same.
 """
 from __future__ import annotations
 

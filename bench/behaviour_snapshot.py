@@ -40,8 +40,8 @@ def runs() -> dict[str, list[str]]:
         "walk-20-0.2": ["scenario", "walk", "--steps", "20", "--step-length", "0.2"],
         "walk-20-0.2-payload5": ["scenario", "walk", "--steps", "20", "--step-length", "0.2", "--payload-kg", "5"],
         "walk-20-0.2-noise1": ["scenario", "walk", "--steps", "20", "--step-length", "0.2", "--noise-scale", "1"],
-        "stand-push10": ["scenario", "stand", "--duration", "10", "--push-impulse", "10",
-                         "--push-direction", "forward"],
+        "stand-push10": ["scenario", "stand", "--duration", "10", "--impulse", "10",
+                         "--direction", "forward"],
     }
     for d, j in (("left", 30), ("right", 30), ("forward", 20), ("backward", 20),
                  ("left", 45), ("right", 45), ("forward", 45)):

@@ -49,7 +49,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
 import shutil
 import signal
 import subprocess
@@ -59,129 +58,37 @@ import time
 import tomllib
 from pathlib import Path
 
+import tomli_w
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
 from hil import netns  # noqa: E402
-from robot.options import ArgParser, dir_arg, float_arg, float_list_arg, path_arg
+from robot.options import ArgParser, dir_arg, float_arg, float_list_arg, path_arg  # noqa: E402
+from hil_bench_machine import (StealSampler, _cpu_now, _loadavg, _process_realtime,  # noqa: E402
+                               _steal_now, attribute, describe_floor, floor_fraction_above,
+                               floor_probe, run_floor)
+from hil_bench_spy import spy_decode  # noqa: E402
 
 CONFIG = ROOT / "config"
 LCM_PORT = 7741
 MAX_OVERRUN_PCT = 0.1
 
 
-# ====================================================================== hil spy, headless
-SPY_JAVA = r"""
-import java.io.*;
-import java.lang.reflect.*;
-import java.util.*;
-import lcm.logging.Log;
-import lcm.spy.LCMTypeDatabase;
-
-/** lcm-spy's channel table, headless: every event of a log looked up by its
- *  fingerprint in lcm-spy's type database (the jars on CLASSPATH) and decoded. */
-public class SpyDecode {
-    static class Chan { String type = "?"; long n, bad, bytes, first = -1, last; Object lastMsg; }
-
-    static String show(Object v) throws Exception {
-        if (v == null) return "null";
-        Class<?> c = v.getClass();
-        if (c.isArray()) {
-            int n = Array.getLength(v);
-            StringBuilder sb = new StringBuilder("[");
-            for (int i = 0; i < Math.min(n, 4); i++) sb.append(i > 0 ? ", " : "").append(show(Array.get(v, i)));
-            if (n > 4) sb.append(", ... (").append(n).append(")");
-            return sb.append("]").toString();
-        }
-        if (v instanceof Double || v instanceof Float) return String.format("%.4g", ((Number) v).doubleValue());
-        if (v instanceof String) return "\"" + v + "\"";
-        return v.toString();
-    }
-
-    public static void main(String[] args) throws Exception {
-        LCMTypeDatabase db = new LCMTypeDatabase();
-        Log log = new Log(args[0], "r");
-        TreeMap<String, Chan> chans = new TreeMap<>();
-        while (true) {
-            Log.Event ev;
-            try { ev = log.readNext(); } catch (EOFException e) { break; }
-            Chan ch = chans.computeIfAbsent(ev.channel, k -> new Chan());
-            ch.n++; ch.bytes += ev.data.length;
-            if (ch.first < 0) ch.first = ev.utime;
-            ch.last = ev.utime;
-            Class<?> cls = null;
-            if (ev.data.length >= 8) {
-                long fp = new DataInputStream(new ByteArrayInputStream(ev.data)).readLong();
-                cls = db.getClassByFingerprint(fp);
-            }
-            if (cls == null) { ch.bad++; continue; }
-            try {
-                ch.lastMsg = cls.getConstructor(byte[].class).newInstance((Object) ev.data);
-                ch.type = cls.getName();
-            } catch (Exception e) { ch.bad++; }
-        }
-        log.close();
-        System.out.println(String.format("%-16s %-32s %8s %8s %10s %11s", "Channel", "Type",
-                                         "NumMsgs", "Hz", "Bandwidth", "Undecodable"));
-        for (Map.Entry<String, Chan> e : chans.entrySet()) {
-            Chan c = e.getValue();
-            double span = (c.last - c.first) / 1e6;
-            double hz = c.n > 1 && span > 0 ? (c.n - 1) / span : 0.0;
-            double kbs = span > 0 ? c.bytes / span / 1024.0 : 0.0;
-            System.out.println(String.format("%-16s %-32s %8d %8.1f %7.1fKB/s %11d", e.getKey(), c.type,
-                                             c.n, hz, kbs, c.bad));
-        }
-        for (Map.Entry<String, Chan> e : chans.entrySet()) {
-            Object m = e.getValue().lastMsg;
-            if (m == null) continue;
-            StringBuilder sb = new StringBuilder("  " + e.getKey() + " last:");
-            int k = 0;
-            for (Field f : m.getClass().getFields()) {
-                if (Modifier.isStatic(f.getModifiers())) continue;
-                if (k++ >= 10) { sb.append(" ..."); break; }
-                sb.append(" ").append(f.getName()).append("=").append(show(f.get(m)));
-            }
-            System.out.println(sb);
-        }
-    }
-}
-"""
-
-
-def spy_decode(log: Path, cache_dir: str | None = None, timeout_s: float = 120.0) -> tuple[str, str]:
-    """(command, output): the channel table of ``log`` decoded as lcm-spy does."""
-    from lcmtypes.java_jar import build_jar
-    from lcmtypes.tools import find_jar
-    jar = build_jar(cache_dir)
-    with tempfile.TemporaryDirectory(prefix="spydecode-") as tmp:
-        src = Path(tmp) / "SpyDecode.java"
-        src.write_text(SPY_JAVA)
-        jars = [find_jar("lcm.jar")]        # lcm.spy.LCMTypeDatabase; our types after it
-        cp = os.pathsep.join([*jars, str(jar)])
-        cmd = ["java", "-Djava.awt.headless=true", "-cp", cp, str(src), str(log)]
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s,
-                           env=dict(os.environ, CLASSPATH=str(jar)))   # as hil spy sets it
-        if r.returncode != 0:
-            raise RuntimeError(f"java SpyDecode failed ({r.returncode}): {r.stderr.strip()}")
-        # lcm-spy's class scan names every GUI class it cannot load without the chart
-        # jars (harmless, lcm-spy prints the same): counted, not shown
-        lines, noise = [], 0
-        for ln in r.stdout.splitlines():
-            if ln.startswith("ClassDiscoverer:"):
-                noise += 1
-            elif not (ln.startswith(" ") and ln.strip().split(":")[0] in ("jar", "class")):
-                lines.append(ln)
-        if noise:
-            lines.insert(0, f"(lcm-spy's class scan skipped {noise} GUI classes of lcm.jar)")
-        shown = " ".join(["java", "-Djava.awt.headless=true", "-cp",
-                          ":".join([*(Path(j).name for j in jars), jar.name]),
-                          "SpyDecode.java", str(log)])
-        return f"CLASSPATH={jar} {shown}", "\n".join(lines) + "\n"
-
-
 # ====================================================================== configs
 def _fmt_rate(rate: float) -> str:
     return f"{rate:g}"
+
+
+def _table_with(d: dict, key: str, where: str) -> dict:
+    """The one table of ``d`` (a loaded TOML file, top level or one level down) that
+    holds ``key`` (RuntimeError naming ``where`` when none or several do)."""
+    found = [t for t in (d, *(v for v in d.values() if isinstance(v, dict))) if key in t]
+    if len(found) != 1:
+        raise RuntimeError(f"{where}: {len(found)} tables hold '{key}' (expected one)")
+    return found[0]
 
 
 def write_configs(rate: float, work: Path, url: str) -> tuple[Path, Path]:
@@ -192,33 +99,32 @@ def write_configs(rate: float, work: Path, url: str) -> tuple[Path, Path]:
     drain spin, the fake robot's SYNC guard / hold / spin; the safety limits counted
     in ticks keep their time (stale_ticks: 20 ms, torque_saturation_ticks: 0.5 s)."""
     work.mkdir(parents=True, exist_ok=True)
-    r = repr(float(rate))
     ctl_core = CONFIG / "controller.toml"
-    proc = (CONFIG / "controller_process.toml").read_text()
+    with open(CONFIG / "controller_process.toml", "rb") as fh:
+        proc = tomllib.load(fh)
     if abs(rate - 500.0) > 1e-9:
-        core = re.sub(r"(?m)^rate_hz = 500\.0", f"rate_hz = {r}", ctl_core.read_text())
-        if f"rate_hz = {r}" not in core:
-            raise RuntimeError("controller.toml: no 'rate_hz = 500.0' line to change")
+        with open(ctl_core, "rb") as fh:
+            core = tomllib.load(fh)
+        for d, where in ((core, "controller.toml"), (proc, "controller_process.toml")):
+            t = _table_with(d, "rate_hz", where)
+            if t["rate_hz"] != 500.0:
+                raise RuntimeError(f"{where}: rate_hz = {t['rate_hz']}, expected 500.0 to change")
+            t["rate_hz"] = float(rate)
         ctl_core = work / "controller.toml"
-        ctl_core.write_text(core)
-        proc = re.sub(r"(?m)^rate_hz = 500\.0", f"rate_hz = {r}", proc)
+        ctl_core.write_text(tomli_w.dumps(core))
     f = min(1.0, 500.0 / rate)
     if f < 1.0:
         for key in ("spin_us", "realtime_rx_deadline_ms", "rx_spin_us"):
-            m = re.search(rf"(?m)^{key} = ([0-9.]+)", proc)
-            if m is None:
-                raise RuntimeError(f"controller_process.toml: no '{key} = ...' line to scale")
-            proc = proc[:m.start(1)] + repr(round(float(m.group(1)) * f, 4)) + proc[m.end(1):]
+            t = _table_with(proc, key, "controller_process.toml")
+            t[key] = round(float(t[key]) * f, 4)
         for key in ("stale_ticks", "torque_saturation_ticks"):   # same time, more ticks
-            m = re.search(rf"(?m)^{key} = ([0-9]+)", proc)
-            if m is None:
-                raise RuntimeError(f"controller_process.toml: no '{key} = ...' line to scale")
-            proc = proc[:m.start(1)] + str(round(int(m.group(1)) / f)) + proc[m.end(1):]
-    proc = proc.replace('controller = "controller.toml"', f'controller = "{ctl_core}"')
-    proc = proc.replace('buses = "buses.toml"', f'buses = "{CONFIG / "buses.toml"}"')
+            t = _table_with(proc, key, "controller_process.toml")
+            t[key] = round(int(t[key]) / f)
+    # relative paths of the repository's file, absolute from the work directory
+    _table_with(proc, "controller", "controller_process.toml")["controller"] = str(ctl_core)
+    _table_with(proc, "buses", "controller_process.toml")["buses"] = str(CONFIG / "buses.toml")
     proc_path = work / "controller_process.toml"
-    proc_path.write_text(proc)
-    from hil.hil_run import toml_dumps
+    proc_path.write_text(tomli_w.dumps(proc))
     with open(CONFIG / "sim_can.toml", "rb") as fh:
         sim = tomllib.load(fh)
     sim["buses"] = str(CONFIG / "buses.toml")
@@ -231,204 +137,12 @@ def write_configs(rate: float, work: Path, url: str) -> tuple[Path, Path]:
             clock[key] = round(float(clock[key]) * f, 1)
     sim.setdefault("run", {}).update({"idle_timeout_s": 0.0, "duration_s": 0.0, "max_steps": 0})
     sim_path = work / "sim.toml"
-    sim_path.write_text(toml_dumps(sim, inline={"args"}))
-    (work / "script.toml").write_text(toml_dumps({"command": [
+    sim_path.write_text(tomli_w.dumps(sim))
+    (work / "script.toml").write_text(tomli_w.dumps({"command": [
         {"command": "stand"},
         {"command": "walk", "when_state": "stand", "for_s": 1.0, "steps": 0, "step_length": 0.0}]}))
     return proc_path, sim_path
 
-
-# ====================================================================== machine load
-def _steal_now() -> list[float]:
-    """Per-CPU steal time in s (/proc/stat: the VM's vCPU runnable but not run by the
-    host -- it stopped the whole machine, our real-time threads included)."""
-    out = []
-    with open("/proc/stat") as fh:
-        for ln in fh:
-            f = ln.split()
-            if f[0].startswith("cpu") and f[0] != "cpu":
-                out.append(int(f[8]) / os.sysconf("SC_CLK_TCK") if len(f) > 8 else 0.0)
-    return out
-
-
-class StealSampler:
-    """Per-CPU steal time sampled every ``every_s`` (a thread of this process, normal
-    priority): with the controller's overrun times it tells which overruns fell in a
-    time the host did not run the VM. /proc/stat counts in 10 ms units, so a stall
-    shows as a step of 10 ms at most 10 ms off: an overrun within ``window_s`` of a
-    step counts as during a stall."""
-
-    def __init__(self, every_s: float = 0.005):
-        import threading
-        self.every_s = every_s
-        self.samples: list[tuple[int, float]] = []   # (monotonic ns, total steal s)
-        self._stop = threading.Event()
-        self._th = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            self.samples.append((time.monotonic_ns(), sum(_steal_now())))
-            self._stop.wait(self.every_s)
-
-    def start(self) -> "StealSampler":
-        self._th.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._th.join(2.0)
-
-    def steps(self) -> list[int]:
-        """Times (ns) at which the steal counter went up."""
-        s = self.samples
-        return [t for (t, v), (_, u) in zip(s[1:], s[:-1]) if v > u]
-
-    def near_steal(self, t: int, window_s: float = 0.015) -> bool:
-        import bisect
-        steps = self._steps if hasattr(self, "_steps") else self.steps()
-        self._steps = steps
-        w = int(window_s * 1e9)
-        i = bisect.bisect_left(steps, t - w)
-        return i < len(steps) and steps[i] <= t + w
-
-
-def attribute(overrun_at: list, sim_spans: list, period_s: float, sampler: StealSampler) -> dict:
-    """Attribution of the kept overruns (controller: (wake ns, flags: 1 = its thread
-    not run, 2 = a follow-on: started at once, late, because the tick before ended
-    after this one's deadline)). A *root* overrun is one that is not a follow-on; a
-    machine root had the controller thread not run, or the fake robot's thread not
-    run within one period of the tick (its stall spans: (start ns, end ns, us));
-    follow-ons are counted with the root of their chain. Also: near a step of the
-    VM's steal time (within 15 ms)."""
-    import bisect
-    p = int(period_s * 1e9)
-    spans = sorted((a, b) for a, b, _ in sim_spans)
-    starts = [a for a, _ in spans]
-    roots = ctl = sim = machine = machine_chain = followons = steal = 0
-    chain_machine = False
-    for t, flag in overrun_at:
-        i = bisect.bisect_right(starts, t + p)
-        s_hit = any(b >= t - p for a, b in spans[max(0, i - 8):i])
-        not_run = bool(flag & 1) or s_hit
-        steal += sampler.near_steal(t)
-        if flag & 2:
-            followons += 1
-            if chain_machine or not_run:
-                machine_chain += 1
-                chain_machine = True
-            continue
-        roots += 1
-        ctl += bool(flag & 1)
-        sim += s_hit
-        machine += not_run
-        chain_machine = not_run
-    return {"kept": len(overrun_at), "roots": roots, "followons": followons,
-            "roots_controller_not_run": ctl, "roots_fake_robot_not_run": sim,
-            "roots_machine": machine, "followons_of_machine": machine_chain,
-            "own": len(overrun_at) - machine - machine_chain, "near_steal": steal}
-
-
-# ====================================================================== machine floor
-def _process_realtime() -> dict:
-    with open(CONFIG / "controller_process.toml", "rb") as fh:
-        return tomllib.load(fh)["realtime"]
-
-
-def floor_probe(period_us: float, duration_s: float) -> dict:
-    """The probe itself (run in a child process: its scheduling must not leak into the
-    benchmark): the controller's real-time set-up, then absolute-deadline sleeps
-    (``clock_nanosleep(TIMER_ABSTIME)``, no spin) for ``duration_s``; a deadline
-    missed by more than a period skips the periods it lost, as the loop does."""
-    import gc
-    from dataclasses import fields
-
-    from hil.controller_process import AbsoluteSleeper, Histogram, RealtimeSpec, setup_realtime
-    rt = _process_realtime()
-    spec = RealtimeSpec(**{f.name: rt[f.name] for f in fields(RealtimeSpec) if f.name in rt})
-    report = setup_realtime(spec)
-    sleeper = AbsoluteSleeper(0.0)
-    hist = Histogram()
-    period = int(round(period_us * 1000))
-    now = time.monotonic_ns
-    gc.collect()
-    gc.disable()
-    deadline = now() + period
-    end = deadline + int(duration_s * 1e9)
-    missed = half = skipped = 0
-    while deadline < end:
-        sleeper.sleep_until(deadline)
-        late = now() - deadline
-        hist.add(late * 1e-3)
-        deadline += period
-        if late > period // 2:
-            half += 1
-        if late > period:
-            missed += 1
-            n = late // period
-            deadline += n * period
-            skipped += n
-    gc.enable()
-    p50, p99, p999 = hist.percentiles((50, 99, 99.9))
-    return {"period_us": period_us, "duration_s": duration_s, "wakeups": hist.n,
-            "lateness_us": {"p50": p50, "p99": p99, "p99.9": p999, "max": round(hist.max, 1)},
-            "missed": missed, "missed_pct": round(100.0 * missed / max(1, hist.n), 4),
-            "late_half_period": half,
-            "late_half_period_pct": round(100.0 * half / max(1, hist.n), 4),
-            "skipped_periods": skipped, "setup": report,
-            "hist": {str(i): int(c) for i, c in enumerate(hist.h) if c},
-            "hist_fine_us": hist.fine, "hist_coarse_us": hist.COARSE_US}
-
-
-def run_floor(period_us: float, duration_s: float) -> dict:
-    """``floor_probe`` in a child process (``--floor-probe``); its JSON result."""
-    out = {"loadavg_start": _loadavg()}
-    r = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--floor-probe",
-                        f"{period_us:g},{duration_s:g}"], capture_output=True, text=True,
-                       timeout=duration_s + 60, cwd=ROOT)
-    if r.returncode != 0:
-        raise RuntimeError(f"floor probe failed ({r.returncode}): {r.stderr.strip()[-500:]}")
-    out.update(json.loads(r.stdout.strip().splitlines()[-1]))
-    out["loadavg_end"] = _loadavg()
-    return out
-
-
-def floor_fraction_above(floor: dict, us: float) -> float:
-    """% of the probe's wake-ups later than ``us`` (from its histogram, bin edges)."""
-    fine, coarse = floor["hist_fine_us"], floor["hist_coarse_us"]
-    n = above = 0
-    for k, c in floor["hist"].items():
-        i = int(k)
-        lo = i if i < fine else fine + (i - fine) * coarse
-        n += c
-        if lo >= us:
-            above += c
-    return 100.0 * above / max(1, n)
-
-
-def describe_floor(f: dict) -> str:
-    lt = f["lateness_us"]
-    return (f"    {f['period_us'] / 1000:g} ms deadlines, {f['duration_s']:g} s: {f['wakeups']} wake-ups, "
-            f"lateness p50 {lt['p50']:.0f} / p99 {lt['p99']:.0f} / p99.9 {lt['p99.9']:.0f} / max "
-            f"{lt['max']:.0f} us; missed by > 1 period {f['missed']} ({f['missed_pct']:.3f} %), by > half "
-            f"a period {f['late_half_period']} ({f['late_half_period_pct']:.3f} %); load average "
-            f"{f['loadavg_start']} .. {f['loadavg_end']}")
-
-
-def _loadavg() -> str:
-    with open("/proc/loadavg") as fh:
-        return " ".join(fh.read().split()[:3])
-
-
-def _cpu_now() -> tuple[float, float]:
-    """(CPU-seconds the whole machine has been busy, CPU-seconds of this process and
-    its waited-for children): their difference over a run is what others used."""
-    import resource
-    with open("/proc/stat") as fh:
-        f = [int(x) for x in fh.readline().split()[1:]]
-    busy = (f[0] + f[1] + f[2] + f[5] + f[6] + (f[7] if len(f) > 7 else 0)) / os.sysconf("SC_CLK_TCK")
-    me = resource.getrusage(resource.RUSAGE_SELF)
-    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return busy, me.ru_utime + me.ru_stime + ch.ru_utime + ch.ru_stime
 
 
 # ====================================================================== one run
@@ -436,7 +150,7 @@ def run_once(rate: float, duration: float, work: Path, log: Path | None, quiet: 
     """Both processes in real time at ``rate`` Hz for ``duration`` s of controller time."""
     import lcm
 
-    from hil.hil_run import _spawn
+    from hil.hil_run_children import spawn as _spawn
     from hil.monitoring import LcmLogger
     from lcmtypes import channels
     url = channels.udpm_url(LCM_PORT)

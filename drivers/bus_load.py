@@ -31,8 +31,10 @@ import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from robot.config import ConfigError
+
 from . import protocol as p
-from .bus_config import BusConfig, BusSpec, ConfigError, load_bus_config
+from .bus_config import BusConfig, BusSpec, load_bus_config
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "config" / "buses.toml"
 LIMIT_PCT = 50.0

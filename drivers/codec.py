@@ -11,9 +11,9 @@ saturates or raises naming the field, so the bytes are the same either way. The
 device -> host frames have plain-tuple decoders (``unpack_*``, ``UNPACKERS``) for the
 host's per-frame receive path, in the field order of the NamedTuple decoders
 (``decode_*``, which are built from them), a counter last. Written by hand rather
-than through cantools: cantools' ``Message.encode`` / ``decode`` cost ~20-40 us per
-frame (signal dicts, per-signal scaling and checks), 37 frames per tick at 500 Hz
-would be more than the whole tick's budget; the tests prove these equal to the DBC.
+than through cantools: cantools' ``Message.encode`` / ``decode`` (signal dicts,
+per-signal scaling and checks) for every frame of a tick would not fit the tick's
+budget (``bench/bench_can.py``, docs/RESULTS.md); the tests prove these equal to the DBC.
 
 Rules:
 - physical values are saturated at the field's range limits (``protocol.FieldSpec``

@@ -13,7 +13,7 @@ Per-frame work is kept small (the host receives ~19 frames per tick): a part's
 the NamedTuple decoders' order, the counter last), ``on_part`` stores plain floats
 and tuples, and the numpy arrays of ``SensorData`` are built once per tick when the
 sample is read (``wrench()``, ``data()``). Status bits are tested against plain
-``int`` masks (an ``IntFlag`` operation costs ~1 us here).
+``int`` masks (``IntFlag`` operations are slow: an enum object per operation).
 """
 from __future__ import annotations
 
@@ -29,6 +29,7 @@ from . import protocol as p
 from .bus_config import DeviceSpec
 
 _MODE_MASK = int(p.FbStatus.MODE_MASK)
+NEVER_TICK = -(1 << 30)       # a tick long before the first: "never sent"
 _FB_FAULT = int(p.FbStatus.FAULT)
 _FAULT_LATCHED = int(p.StatusFlags.FAULT_LATCHED)
 
@@ -109,8 +110,8 @@ class MotorDriver(Device):
         self.fb_status = 0
         # mode handshake
         self.requested_mode: int | None = None
-        self.mode_sent_tick = -(1 << 30)      # last MOTOR_MODE frame (request or retry)
-        self.mode_request_tick = -(1 << 30)   # when requested_mode was last set / re-set
+        self.mode_sent_tick = NEVER_TICK      # last MOTOR_MODE frame (request or retry)
+        self.mode_request_tick = NEVER_TICK   # when requested_mode was last set / re-set
         self.mode_confirmed = False           # a fresh feedback frame showed requested_mode
         # status / heartbeat
         self.state = int(JointMode.OFF)

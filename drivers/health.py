@@ -1,12 +1,21 @@
-"""Typed snapshots of bus and device health (``RobotBus.health()``)."""
+"""Typed snapshots of bus and device health (``RobotBus.health()``), and the reports
+built from the devices' counters (``bus_health``, ``conflict_reason``, ``mode_mismatch``)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Sequence
 
 from robot.types import JointMode
 
+from . import protocol as p
+from .devices import Device, MotorDriver
 from .errors import BusState
 from .protocol import Fault
+
+_MODE_NAMES = {int(m): m.name for m in JointMode}
+_MAX_MODE = max(JointMode)
+_MODE_MASK = int(p.FbStatus.MODE_MASK)      # plain ints: IntFlag operations are slow
+_FB_FAULT = int(p.FbStatus.FAULT)
 
 
 @dataclass(frozen=True)
@@ -60,7 +69,7 @@ class BusStats:
     #                              (udp_multicast): they never reach echoes_ignored
     malformed: int = 0           # frames / datagrams dropped at the transport boundary
     rejected: dict[str, int] = field(default_factory=dict)  # ... and the protocol's
-    #                              own drops (extended ids), by reason (drivers.frame_io R_*)
+    #                              own drops (extended ids), by reason (drivers.frame R_*)
 
 
 @dataclass(frozen=True)
@@ -112,3 +121,55 @@ class BusHealth:
     @property
     def malformed(self) -> int:
         return sum(b.malformed for b in self.buses)
+
+
+def bus_health(tick: int, counter: int, devices: Sequence[Device],
+               motors: Sequence[MotorDriver | None], buses: tuple[BusStats, ...]) -> BusHealth:
+    """The ``BusHealth`` of ``RobotBus`` at ``tick`` from its devices' counters."""
+    devs = tuple(DeviceHealth(d.label, d.kind, d.spec.bus, d.node, d.age_ticks == 0
+                              and d.ever_fresh, d.age_ticks, d.missed_ticks,
+                              d.stale_frames, d.duplicate_frames, d.decode_errors,
+                              d.saturated, d.conflicts, d.conflict_latched)
+                 for d in devices)
+    mots = tuple(MotorHealth(
+        m.joint, JointMode(m.reported_mode) if m.reported_mode <= _MAX_MODE else JointMode.OFF,
+        None if m.requested_mode is None else JointMode(m.requested_mode), m.latched,
+        bool(m.fb_status & p.FbStatus.TIMEOUT), m.fault, m.temperature, m.bus_voltage,
+        m.status_frames, m.status_missed,
+        -1 if m.status_tick < 0 else tick - m.status_tick)
+        for m in motors if m is not None)
+    return BusHealth(tick, counter, all(d.fresh for d in devs), buses, devs, mots)
+
+
+def conflict_reason(devices: Sequence[Device]) -> str:
+    """``bus conflict: <device> id 0x<id> on bus <bus> (<n> senders)`` for every
+    device with a latched conflict."""
+    parts = [f"{d.label} id 0x{d.conflict_id:03X} on bus {d.spec.bus} "
+             f"({d.conflict_senders} senders)" for d in devices if d.conflict_latched]
+    return "bus conflict: " + ", ".join(parts)
+
+
+def mode_mismatch(motors: Sequence[MotorDriver | None], tick: int,
+                  retry_ticks: int) -> list[tuple[str, str]]:
+    """(joint, why) of the drivers whose reported mode disagrees with the request
+    beyond the retry: one that confirmed the requested mode and reports another, or
+    has not taken it after ``2 * retry_ticks``. Fresh drivers without a latched fault
+    only: a stale one is reported as stale, a latched one by its fault."""
+    out: list[tuple[str, str]] = []
+    limit = 2 * retry_ticks
+    for m in motors:
+        if m is None or m.requested_mode is None:
+            continue
+        st = m.fb_status
+        if st & _MODE_MASK == m.requested_mode or m.age_ticks != 0 or st & _FB_FAULT:
+            continue
+        have = _MODE_NAMES.get(st & _MODE_MASK, str(st & _MODE_MASK))
+        want = _MODE_NAMES.get(m.requested_mode, str(m.requested_mode))
+        if m.mode_confirmed:
+            out.append((m.joint, f"reports {have} after confirming {want} "
+                                 f"(changed without a request)"))
+        elif tick - m.mode_request_tick > limit:
+            out.append((m.joint, f"reports {have}, requested {want} "
+                                 f"{tick - m.mode_request_tick} ticks ago "
+                                 f"(not taken after {limit} ticks of retries)"))
+    return out

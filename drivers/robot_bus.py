@@ -15,12 +15,12 @@ latency; DESIGN.md's order).
 
 Ignored and counted: the bus's own frames seen back (udp_multicast echoes all
 frames; every command id has bit 10 clear; on udp_multicast a socket filter drops
-them in the kernel already, ``drivers.frame_io``), feedback with an old counter (late or
+them in the kernel already, ``drivers.echo_filter``), feedback with an old counter (late or
 delayed frames: ``stale_frames``), a second frame of one part in a tick
 (``duplicate_frames``), malformed frames (``decode_errors``). Error frames are
 decoded and surfaced per bus. Freshness, age and missed ticks are per device;
 latched driver faults come from the feedback status bits and the status frames.
-What the transport drops (not a CAN frame, ``drivers.frame_io``) and extended ids
+What the transport drops (not a CAN frame, ``drivers.frame``) and extended ids
 are counted per bus and reason (``BusStats.rejected``); nothing received raises.
 
 Bus conflict (a second sender on a device's feedback ids): a device answers each
@@ -41,8 +41,8 @@ or one that has not taken the request after ``2 * mode_retry_ticks`` (the reques
 one retry each had a full retry period, so one lost frame is not enough).
 
 Per tick the fixed frames (SYNC per bus, each motor's command) go through senders
-bound once (``frame_io`` ``sender``), the commands are encoded from plain floats
-(``ndarray.tolist()``: a numpy scalar costs ~0.1 us per access and makes the codec's
+bound once (``FrameIO.sender``), the commands are encoded from plain floats
+(``ndarray.tolist()``: a numpy scalar is slow to access and makes the codec's
 range checks slow), feedback frames are decoded to plain tuples, and the tick's
 freshness summary (``max_age_ticks``, ``all_fresh_now``) is kept when the drain closes
 the tick, so the per-tick safety queries need not walk every device.
@@ -56,17 +56,16 @@ from typing import Callable
 import can
 import numpy as np
 
-from robot.types import (N_JOINTS, ImuData, JointCommands, JointMode, SensorData,
-                               Wrench)
+from robot.types import N_JOINTS, ImuData, JointCommands, SensorData, Wrench
 
 from . import codec
 from . import protocol as p
 from .bus_config import BusConfig
-from .devices import Device, FtSensor, Imu, MotorDriver, Part, make_device
-from .errors import BusState, CtrlStatus, ErrClass, decode_error_frame
+from .bus_io import BusIo
+from .devices import NEVER_TICK, Device, FtSensor, Imu, MotorDriver, make_device
 from .factory import close_buses, open_buses
-from .frame_io import F_ERROR, F_EXTENDED, R_EXTENDED, frame_io
-from .health import BusHealth, BusStats, DeviceHealth, MotorHealth
+from .frame import F_ERROR, F_EXTENDED, R_EXTENDED
+from .health import BusHealth, bus_health, conflict_reason, mode_mismatch
 
 
 POLL_SAFETY_DEADLINE_S = 10.0
@@ -76,76 +75,17 @@ CONFLICT_QUIET_TICKS = 50
 # A frame is compared with the one accepted for its part only while that is recent
 # (the 8-bit counter repeats every 256 ticks).
 _CONFLICT_AGE = 128
-_MODE_NAMES = {int(m): m.name for m in JointMode}
 _MODE_MASK = int(p.FbStatus.MODE_MASK)      # plain ints: IntFlag operations are slow
-_FB_FAULT = int(p.FbStatus.FAULT)
+_SYNC_COUNTER_MASK = p.field(p.SYNC, "counter").raw_max         # 8-bit SYNC counter
+_CMD_COUNTER_MASK = p.field(p.MOTOR_CMD, "counter").raw_max     # MOTOR_CMD: mod 16
+# every feedback part (MOTOR_FB, FT_*, IMU_*) carries its counter in the last byte
+_COUNTER_BYTE = p.field(p.MOTOR_FB, "counter").start // 8
+_MAX_CONFLICT_KEYS = 64     # (id, counter) pairs remembered on the conflict path
 
 
 def _floats(a) -> list:
     """A command array as a list of Python numbers (``tolist``; a list stays a list)."""
     return a.tolist() if isinstance(a, np.ndarray) else list(a)
-
-
-class _BusIo:
-    """One bus: its python-can handle, its devices' id table and its counters."""
-
-    def __init__(self, spec, bus: can.BusABC, devices: list[Device]):
-        self.name = spec.name
-        self.bus = bus
-        self.fd = spec.fd
-        # hot-path frame I/O: python-can's socket directly on udp_multicast (same
-        # bytes on the wire), python-can's send / recv(0) otherwise
-        self.rejected: dict[str, int] = {}    # transport + protocol drops by reason
-        self.fio = frame_io(bus, spec.interface, spec.channel, spec.port, spec.fd,
-                            drop_own="host", rejected=self.rejected)
-        self.send = self.fio.send
-        self.recv = self.fio.recv
-        self.send_sync = self.fio.sender(p.SYNC_ID, p.SYNC.dlc)
-        self.devices = devices
-        self.parts: dict[int, tuple[Device, Part]] = {
-            part.arbitration_id: (d, part) for d in devices for part in d.parts}
-        self.status_ids: dict[int, MotorDriver] = {
-            d.status_id: d for d in devices if isinstance(d, MotorDriver)}
-        self.expected = sum(len(d.parts) for d in devices)
-        self.accepted: dict[int, bytes] = {}   # part id -> data of the last accepted frame
-        self.versions: dict[tuple[int, int], set[bytes]] = {}  # conflict path only
-        self.missing = 0
-        self.frames_this_tick = 0
-        self.fileno: int | None = self.fio.fileno
-        self.state = BusState.ACTIVE
-        self.error_frames = self.warning_frames = self.passive_frames = 0
-        self.bus_off_frames = 0
-        self.last_error: str | None = None
-        self.echoes = self.unknown = self.send_errors = 0
-        self.last_send_error: str | None = None
-        self.incomplete_ticks = self.overflow_ticks = 0
-
-    def send_failed(self, exc: Exception) -> None:
-        """Count a frame the bus refused to send (the tick goes on; health reports it)."""
-        self.send_errors += 1
-        self.last_send_error = str(exc)
-
-    def on_error_frame(self, arbitration_id: int, data: bytes) -> None:
-        info = decode_error_frame(arbitration_id, data)
-        self.error_frames += 1
-        self.last_error = info.describe()
-        if info.state == BusState.BUS_OFF:
-            self.bus_off_frames += 1
-        elif info.state == BusState.PASSIVE:
-            self.passive_frames += 1
-        elif info.state == BusState.WARNING:
-            self.warning_frames += 1
-        if ErrClass.RESTARTED in info.classes or CtrlStatus.ACTIVE in info.ctrl:
-            self.state = BusState.ACTIVE
-        elif info.state > BusState.ACTIVE:
-            self.state = info.state
-
-    def stats(self) -> BusStats:
-        return BusStats(self.name, self.state, self.error_frames, self.warning_frames,
-                        self.passive_frames, self.bus_off_frames, self.last_error,
-                        self.echoes, self.unknown, self.send_errors,
-                        self.last_send_error, self.incomplete_ticks, self.overflow_ticks,
-                        self.fio.kernel_filter, self.fio.malformed, dict(self.rejected))
 
 
 class RobotBus:
@@ -167,13 +107,13 @@ class RobotBus:
         self._poll = poll
         self._clock = clock
         self.devices: list[Device] = []
-        self._io: list[_BusIo] = []
+        self._io: list[BusIo] = []
         for spec in cfg.buses:
             devs = [make_device(d) for d in spec.devices]
             self.devices += devs
-            self._io.append(_BusIo(spec, self._raw[spec.name], devs))
+            self._io.append(BusIo(spec, self._raw[spec.name], devs))
         self.motors: list[MotorDriver | None] = [None] * N_JOINTS
-        self._motor_io: list[tuple[MotorDriver, _BusIo]] = []
+        self._motor_io: list[tuple[MotorDriver, BusIo]] = []
         for io in self._io:
             for d in io.devices:
                 if isinstance(d, MotorDriver):
@@ -183,13 +123,13 @@ class RobotBus:
         self._cmd_tx = [(m, io, m.index, io.fio.sender(m.cmd_id, p.MOTOR_CMD.dlc))
                         for m, io in self._motor_io]
         self._all_motors = all(m is not None for m in self.motors)
-        self.ft: dict[str, tuple[FtSensor, _BusIo]] = {
+        self.ft: dict[str, tuple[FtSensor, BusIo]] = {
             d.side: (d, io) for io in self._io for d in io.devices if isinstance(d, FtSensor)}
         self.imu: Imu | None = next((d for d in self.devices if isinstance(d, Imu)), None)
         self._filenos = [io.fileno for io in self._io]
         self._can_select = all(f is not None for f in self._filenos)
         self._poller = None
-        self._io_by_fd: dict[int, _BusIo] = {}
+        self._io_by_fd: dict[int, BusIo] = {}
         if self._can_select and poll is None:
             self._poller = select.poll()
             for io in self._io:
@@ -229,8 +169,8 @@ class RobotBus:
     def sync(self) -> None:
         """Start a tick: new counter, SYNC on every bus."""
         self.tick_count += 1
-        self.counter = self.tick_count & 0xFF
-        self._cmd_counter = self.counter & 0xF
+        self.counter = self.tick_count & _SYNC_COUNTER_MASK
+        self._cmd_counter = self.counter & _CMD_COUNTER_MASK
         payload = codec.encode_sync(self.counter)
         t = self._tx_timeout
         for io in self._io:
@@ -280,9 +220,9 @@ class RobotBus:
         passes; then close the tick's freshness bookkeeping.
 
         While nothing is waiting: for the first ``host.rx_spin_ms`` the sockets are
-        polled again at once (busy-poll: a dedicated CPU, no wake-up latency -- ~100 us
-        per wake-up on a VM -- and no cold caches after it), after that ``select``
-        blocks until a frame or the deadline."""
+        polled again at once (busy-poll: a dedicated CPU, no wake-up latency and no
+        cold caches after it), after that ``select`` blocks until a frame or the
+        deadline."""
         start = self._clock()
         deadline = start + self._deadline_s
         spin_end = start + self._spin_s
@@ -365,8 +305,8 @@ class RobotBus:
                 continue
             select.select(self._filenos, [], [], remaining)
 
-    def _handle(self, io: _BusIo, fr: tuple[int, bytes, int]) -> None:
-        """One received frame (checked by the transport: ``drivers.frame_io``). Every
+    def _handle(self, io: BusIo, fr: tuple[int, bytes, int]) -> None:
+        """One received frame (checked by the transport: ``drivers.frame``). Every
         frame lands in exactly one counter; nothing raises."""
         arb, data, flags = fr
         if flags & F_ERROR:
@@ -398,7 +338,7 @@ class RobotBus:
         if value[-1] != self.counter:
             dev.stale_frames += 1
             prev = io.accepted.get(arb)      # same counter as the part's accepted frame?
-            if (prev is not None and prev[7] == data[7] and prev != data
+            if (prev is not None and prev[_COUNTER_BYTE] == data[_COUNTER_BYTE] and prev != data
                     and dev.age_ticks < _CONFLICT_AGE):
                 self._conflict(io, dev, arb, prev, data)
             return
@@ -414,15 +354,15 @@ class RobotBus:
         io.missing -= 1
         self._pending -= 1
 
-    def _conflict(self, io: _BusIo, dev: Device, arb: int, prev: bytes, data: bytes) -> None:
+    def _conflict(self, io: BusIo, dev: Device, arb: int, prev: bytes, data: bytes) -> None:
         """Two different frames of one part with one counter: a second sender."""
         dev.conflicts += 1
         dev.conflict_tick = self.tick_count
         dev.conflict_id = arb
-        key = (arb, data[7])
+        key = (arb, data[_COUNTER_BYTE])
         seen = io.versions.get(key)
         if seen is None:
-            if len(io.versions) >= 64:        # the conflict path only: keep it small
+            if len(io.versions) >= _MAX_CONFLICT_KEYS:   # the conflict path only: keep it small
                 io.versions.clear()
             seen = io.versions[key] = {prev}
         seen.add(data)
@@ -455,23 +395,12 @@ class RobotBus:
         return SensorData(t, q, qd, tau, left, right, imu, self.max_age_ticks == 0)
 
     def health(self) -> BusHealth:
-        devices = tuple(DeviceHealth(d.label, d.kind, d.spec.bus, d.node, d.age_ticks == 0
-                                     and d.ever_fresh, d.age_ticks, d.missed_ticks,
-                                     d.stale_frames, d.duplicate_frames, d.decode_errors,
-                                     d.saturated, d.conflicts, d.conflict_latched)
-                        for d in self.devices)
-        motors = tuple(MotorHealth(
-            m.joint, JointMode(m.reported_mode) if m.reported_mode <= 2 else JointMode.OFF,
-            None if m.requested_mode is None else JointMode(m.requested_mode), m.latched,
-            bool(m.fb_status & p.FbStatus.TIMEOUT), m.fault, m.temperature, m.bus_voltage,
-            m.status_frames, m.status_missed,
-            -1 if m.status_tick < 0 else self.tick_count - m.status_tick)
-            for m in self.motors if m is not None)
-        return BusHealth(self.tick_count, self.counter, all(d.fresh for d in devices),
-                         tuple(io.stats() for io in self._io), devices, motors)
+        """A snapshot of every bus's, device's and motor's counters (``drivers.health``)."""
+        return bus_health(self.tick_count, self.counter, self.devices, self.motors,
+                          tuple(io.stats() for io in self._io))
 
     # ------------------------------------------------------- one-shot frames
-    def send_frame(self, io: _BusIo, arbitration_id: int, payload: bytes) -> None:
+    def send_frame(self, io: BusIo, arbitration_id: int, payload: bytes) -> None:
         self._send(io, arbitration_id, payload)
 
     def clear_faults(self, joints: tuple[str, ...] | None = None) -> None:
@@ -481,7 +410,7 @@ class RobotBus:
         for m, io in self._motor_io:
             if joints is None or m.joint in joints:
                 self.send_frame(io, m.clear_id, m.clear_fault_request(self.counter))
-                m.mode_sent_tick = -(1 << 30)   # re-request the wanted mode next write
+                m.mode_sent_tick = NEVER_TICK   # re-request the wanted mode next write
                 m.mode_request_tick = self.tick_count   # ... and give it its time again
                 m.mode_confirmed = False        # the driver comes back in DAMPING
         if self.conflicts_latched:
@@ -499,35 +428,12 @@ class RobotBus:
     def conflict_reason(self) -> str | None:
         """``bus conflict: <device> id 0x<id> on bus <bus> (<n> senders)`` for every
         device with a latched conflict, or None."""
-        if not self.conflicts_latched:
-            return None
-        parts = [f"{d.label} id 0x{d.conflict_id:03X} on bus {d.spec.bus} "
-                 f"({d.conflict_senders} senders)" for d in self.devices if d.conflict_latched]
-        return "bus conflict: " + ", ".join(parts)
+        return conflict_reason(self.devices) if self.conflicts_latched else None
 
     def mode_mismatch(self) -> list[tuple[str, str]]:
         """(joint, why) of the drivers whose reported mode disagrees with the request
-        beyond the retry (module docstring). Fresh drivers without a latched fault only:
-        a stale one is reported as stale, a latched one by its fault."""
-        out: list[tuple[str, str]] = []
-        limit = 2 * self.cfg.host.mode_retry_ticks
-        tick = self.tick_count
-        for m in self.motors:
-            if m is None or m.requested_mode is None:
-                continue
-            st = m.fb_status
-            if st & _MODE_MASK == m.requested_mode or m.age_ticks != 0 or st & _FB_FAULT:
-                continue
-            have = _MODE_NAMES.get(st & _MODE_MASK, str(st & _MODE_MASK))
-            want = _MODE_NAMES.get(m.requested_mode, str(m.requested_mode))
-            if m.mode_confirmed:
-                out.append((m.joint, f"reports {have} after confirming {want} "
-                                     f"(changed without a request)"))
-            elif tick - m.mode_request_tick > limit:
-                out.append((m.joint, f"reports {have}, requested {want} "
-                                     f"{tick - m.mode_request_tick} ticks ago "
-                                     f"(not taken after {limit} ticks of retries)"))
-        return out
+        beyond the retry (module docstring; ``drivers.health.mode_mismatch``)."""
+        return mode_mismatch(self.motors, self.tick_count, self.cfg.host.mode_retry_ticks)
 
     def tare(self, sides: tuple[str, ...] | None = None) -> None:
         """Tare the F/T sensors (default both)."""
@@ -540,7 +446,7 @@ class RobotBus:
         for io in self._io:
             self.send_frame(io, p.ESTOP_ID, codec.encode_estop(self.counter))
 
-    def _send(self, io: _BusIo, arbitration_id: int, payload: bytes) -> None:
+    def _send(self, io: BusIo, arbitration_id: int, payload: bytes) -> None:
         try:
             io.send(arbitration_id, payload, timeout=self._tx_timeout)
         except can.CanError as exc:

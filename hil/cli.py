@@ -11,7 +11,7 @@ import sys
 
 from robot.options import IMAGE_SUFFIXES, ArgParser, float_arg, float_list_arg, int_arg, out_path_arg, path_arg
 
-DIRECTIONS = ["left", "right", "forward", "backward"]
+from .cli_vocabulary import add_push_options, version
 # static bounds of the scenario options; the controller config's own limits (e.g.
 # adjust.max_step_length) are checked again when the scenario starts
 STEP_LENGTH_M = 0.6           # the largest adjust.max_step_length a config may have
@@ -26,11 +26,14 @@ def _transport(p: argparse.ArgumentParser) -> None:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seed", type=int_arg(0, 2 ** 32 - 1), default=0)
+    # None: 0 in direct mode; over CAN the fake robot's own noise (config/sim_can.toml)
+    p.add_argument("--seed", type=int_arg(0, 2 ** 32 - 1), default=None,
+                   help="seed of the sensor noise (default 0; over CAN: the fake robot's noise.seed)")
     p.add_argument("--payload-kg", type=float_arg(0.0, 40.0, "kg"), default=0.0,
                    help="extra mass on the upper body, unknown to the controller (0-40 kg)")
-    p.add_argument("--noise-scale", type=float_arg(0.0, 10.0), default=0.0,
-                   help="multiplies the configured sensor noise (0 = ideal sensors, at most 10)")
+    p.add_argument("--noise-scale", type=float_arg(0.0, 10.0), default=None,
+                   help="multiplies direct mode's sensor noise (0 = ideal sensors, at most 10; default "
+                        "0; over CAN: the fake robot's configured noise)")
     p.add_argument("--plot", metavar="FILE.png", type=out_path_arg(IMAGE_SUFFIXES))
     p.add_argument("--config", metavar="CONTROLLER.toml", type=path_arg("file"),
                    help="controller configuration")
@@ -44,15 +47,15 @@ def _ablation(p: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = ArgParser(prog="hil", description="Capture-point HIL walking controller")
+    ap.add_argument("--version", action="version", version=version())
     sub = ap.add_subparsers(dest="cmd", required=True)
 
-    sc = sub.add_parser("scenario", help="run a direct-mode scenario").add_subparsers(dest="scenario", required=True)
+    sc = sub.add_parser("scenario", help="run a scenario (direct mode; walk and push also --transport can)"
+                        ).add_subparsers(dest="scenario", required=True)
     s = sc.add_parser("stand")
-    s.add_argument("--duration", type=float_arg(0.1, 600.0, "s"), default=10.0)
-    s.add_argument("--push-impulse", type=float_arg(0.0, 200.0, "Ns"), default=0.0,
-                   help="0 = no push")
-    s.add_argument("--push-direction", choices=DIRECTIONS, default="forward")
-    s.add_argument("--push-duration", type=PUSH_DURATION, default=0.1)
+    s.add_argument("--duration", type=float_arg(0.1, 600.0, "s"), default=10.0, help="how long to stand (s)")
+    add_push_options(s, float_arg(0.0, 200.0, "Ns"), impulse_default=0.0, direction_default="forward",
+                     duration_type=PUSH_DURATION, impulse_help="0 = no push")
     _common(s)
     w = sc.add_parser("walk")
     w.add_argument("--steps", type=int_arg(1, 1000), required=True)
@@ -62,9 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     _transport(w)
     _common(w)
     pu = sc.add_parser("push")
-    pu.add_argument("--direction", choices=DIRECTIONS, required=True)
-    pu.add_argument("--impulse", type=IMPULSE, required=True)
-    pu.add_argument("--push-duration", type=PUSH_DURATION, default=0.1)
+    add_push_options(pu, IMPULSE, duration_type=PUSH_DURATION)
     pu.add_argument("--phase", type=float_arg(0.0, 1.0), default=0.5,
                     help="fraction of the single support at which the push starts")
     pu.add_argument("--inward", action="store_true")
@@ -108,9 +109,9 @@ def _passthrough(cmd: str, args: list[str]) -> int:
     elif cmd == "controller":
         from hil.controller_process import main
     elif cmd == "cmd":
-        from hil.operator import cmd_main as main
+        from hil.operator_cmd import cmd_main as main
     elif cmd == "console":
-        from hil.operator import console_main as main
+        from hil.console import console_main as main
     elif cmd == "spy":
         from hil.monitoring import spy_main as main
     elif cmd == "log":
@@ -157,8 +158,7 @@ def _scenario_over_can(a) -> int:
     import subprocess
     from .controller_config import load_controller_params
     p = load_controller_params(a.config)
-    unsupported = [o for o, v in (("--payload-kg", a.payload_kg), ("--noise-scale", a.noise_scale),
-                                   ("--config", a.config), ("--step-width", getattr(a, "step_width", None)),
+    unsupported = [o for o, v in (("--payload-kg", a.payload_kg), ("--config", a.config), ("--step-width", getattr(a, "step_width", None)),
                                    ("--step-time", getattr(a, "step_time", None)), ("--inward", getattr(a, "inward", False)),
                                    ) if v]
     if getattr(a, "ablation", "none") != "none":
@@ -169,11 +169,14 @@ def _scenario_over_can(a) -> int:
         return 2
     argv = [sys.executable, "-m", "hil.hil_run", "--clock", "lockstep", "--json", "--quiet",
             "--plot", str(a.plot or "")]
+    for opt, v in (("--noise-scale", a.noise_scale), ("--seed", a.seed)):
+        if v is not None:
+            argv += [opt, str(v)]
     if a.scenario == "walk":
         if not 1 <= a.steps <= 200:
             print(f"hil: error: --steps: must be in [1, 200] over CAN, got {a.steps}", file=sys.stderr)
             return 2
-        argv += ["--steps", str(a.steps), "--step-length", str(a.step_length), "--push-impulse", "0"]
+        argv += ["--steps", str(a.steps), "--step-length", str(a.step_length), "--impulse", "0"]
     else:
         from .scenarios import _check_push
         try:
@@ -182,7 +185,7 @@ def _scenario_over_can(a) -> int:
             print(f"hil: error: {e}", file=sys.stderr)
             return 2
         ssp = p.gait.step_time - p.gait.dsp_time
-        argv += ["--steps", str(a.steps), "--push-impulse", str(a.impulse), "--push-direction", a.direction,
+        argv += ["--steps", str(a.steps), "--impulse", str(a.impulse), "--direction", a.direction,
                  "--push-duration", str(a.push_duration), "--push-after-steps", "4",
                  "--push-swing-delay", f"{a.phase * ssp:.4f}"]
     import signal
@@ -201,9 +204,9 @@ def _scenario_over_can(a) -> int:
         print(f"hil: error: CAN run failed: {r.get('error')}", file=sys.stderr)
         return 1
     d = {"scenario": a.scenario, "transport": "can", "survived": bool(r["survived"]),
-         "fall_time_s": r.get("fallen_at_s"), "sim_time_s": r.get("sim_time_s"),
-         "steps_completed": r.get("steps"), "distance_m": r.get("distance_m"),
-         "max_cp_error_m": r.get("max_cp_error_m"), "wall_time_s": r.get("wall_s"),
+         "fall_time_s": r.get("fall_time_s"), "sim_time_s": r.get("sim_time_s"),
+         "steps_completed": r.get("steps_completed"), "distance_m": r.get("distance_m"),
+         "max_cp_error_m": r.get("max_cp_error_m"), "wall_time_s": r.get("wall_time_s"),
          "max_delta_xi_eos_m": r.get("max_delta_xi_eos_m"), "fault_reason": r.get("fault_reason"),
          "loop": r.get("loop")}
     if a.scenario == "push":
@@ -222,10 +225,10 @@ def _scenario(a) -> int:
     if getattr(a, "transport", "direct") == "can":
         return _scenario_over_can(a)
     from . import scenarios as S
-    opts = S.ScenarioOptions(seed=a.seed, payload_kg=a.payload_kg, noise_scale=a.noise_scale, plot=a.plot,
-                             config=a.config, ablation=getattr(a, "ablation", "none"))
+    opts = S.ScenarioOptions(seed=a.seed or 0, payload_kg=a.payload_kg, noise_scale=a.noise_scale or 0.0,
+                             plot=a.plot, config=a.config, ablation=getattr(a, "ablation", "none"))
     if a.scenario == "stand":
-        res = S.run_stand(a.duration, a.push_impulse, a.push_direction, a.push_duration, opts)
+        res = S.run_stand(a.duration, a.impulse, a.direction, a.push_duration, opts)
     elif a.scenario == "walk":
         res = S.run_walk(a.steps, a.step_length, a.step_width, a.step_time, opts)
     elif a.scenario == "push":

@@ -33,6 +33,8 @@ from lcmtypes.messages import LoopTiming
 
 __all__ = ["TelemetryPublisher", "PublisherStats"]
 
+IDLE_WAIT_S = 0.05   # the idle worker's wait for an item: how soon it notices close()
+
 
 def _snapshot_telemetry(tel: Telemetry) -> Telemetry:
     """Shallow copy with private copies of the arrays (the core may reuse buffers)."""
@@ -156,7 +158,7 @@ class TelemetryPublisher:
     def _run(self) -> None:
         while True:
             try:
-                item = self._q.get(timeout=0.05)
+                item = self._q.get(timeout=IDLE_WAIT_S)
             except queue.Empty:
                 if self._stop.is_set():
                     return

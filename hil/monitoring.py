@@ -1,7 +1,7 @@
 """Monitoring tools: lcm-spy with our types, and recording runs with lcm-logger.
 
-    hil spy [--url URL]                       # lcm-spy, hubo_lcm types decoded
-    hil log -o run.lcmlog [--url URL] [--duration S] [--plot run.png]
+    hil spy [--lcm-url URL]                   # lcm-spy, hubo_lcm types decoded
+    hil log -o run.lcmlog [--lcm-url URL] [--duration S] [--plot run.png]
 
 Recording (DESIGN §7): the pip ``lcm-logger`` is a Python wrapper that runs the
 real program as a child, so signalling the wrapper alone leaves the logger
@@ -38,6 +38,7 @@ from typing import Sequence
 
 from robot.config import ConfigError, check_lcm_url
 from robot.options import IMAGE_SUFFIXES, ArgParser, dir_arg, float_arg, out_path_arg, regex_arg
+from hil.cli_vocabulary import renamed
 from hil.netns import die_with_parent
 from lcmtypes import channels
 from lcmtypes.tools import ToolNotFound, find_tool
@@ -196,6 +197,7 @@ def log_summary(path: str | os.PathLike) -> Counter:
 # The recorder and lcm-spy send (sync tokens) or listen on the robot's LAN at most:
 # ttl 1, as controller_process_robot.toml allows; nothing routes farther.
 TOOL_MAX_TTL = 1
+LOGGER_CHECK_S = 0.2      # s between checks that the logger still runs while recording
 
 
 def _url_arg(recordable: bool):
@@ -215,15 +217,28 @@ def _url_arg(recordable: bool):
 
 
 def _resolved_url(ap: argparse.ArgumentParser, url: str | None, recordable: bool) -> str:
-    """``--url`` or, without it, $LCM_DEFAULT_URL / the default, checked the same way."""
+    """``--lcm-url`` or, without it, $LCM_DEFAULT_URL / the default, checked the same way."""
     if url is not None:
         return url
     resolved = channels.resolve_url(None)
     try:
         return _url_arg(recordable)(resolved)
     except argparse.ArgumentTypeError as e:
-        ap.error(f"--url not given, and $LCM_DEFAULT_URL: {e}")
+        ap.error(f"--lcm-url not given, and $LCM_DEFAULT_URL: {e}")
         raise  # pragma: no cover - ap.error exits
+
+
+def _record_until(logger: LcmLogger, stop: threading.Event, duration_s: float | None) -> bool:
+    """Wait for ``stop`` (a signal) or ``duration_s``; False if the logger exited first."""
+    end = None if duration_s is None else time.monotonic() + duration_s
+    while not stop.is_set():
+        if not logger.running:
+            return False
+        rem = LOGGER_CHECK_S if end is None else min(LOGGER_CHECK_S, end - time.monotonic())
+        if rem <= 0:
+            break
+        stop.wait(rem)
+    return True
 
 
 def log_main(argv: Sequence[str] | None = None) -> int:
@@ -231,8 +246,9 @@ def log_main(argv: Sequence[str] | None = None) -> int:
                    "(the wheel's lcm-logger), optionally plot it (Fig. 8).")
     ap.add_argument("-o", "--output", type=out_path_arg(), default=None,
                     help="log file (default hil-YYYYmmdd-HHMMSS.lcmlog)")
-    ap.add_argument("--url", type=_url_arg(True), default=None,
+    ap.add_argument("--lcm-url", type=_url_arg(True), default=None,
                     help=f"LCM URL (default {channels.DEFAULT_HIL_URL}, or $LCM_DEFAULT_URL)")
+    renamed(ap, "--url", "--lcm-url")
     ap.add_argument("--channel", type=regex_arg, default=".*",
                     help="channel regex to record (default all)")
     ap.add_argument("--duration", type=float_arg(0.0, 1e7, "s", lo_open=True), default=None,
@@ -243,7 +259,7 @@ def log_main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--sync-timeout", type=float_arg(0.0, 600.0, "s", lo_open=True), default=5.0,
                     help="seconds to wait for the logger to record the sync token")
     args = ap.parse_args(argv)
-    url = _resolved_url(ap, args.url, True)
+    url = _resolved_url(ap, args.lcm_url, True)
 
     import lcm
     out = Path(args.output or time.strftime("hil-%Y%m%d-%H%M%S.lcmlog"))
@@ -266,16 +282,10 @@ def log_main(argv: Sequence[str] | None = None) -> int:
             return 1
         print(f"hil log: recording {url} ({args.channel}) -> {out} "
               f"(lcm-logger pid {logger.proc.pid})", flush=True)
-        end = None if args.duration is None else time.monotonic() + args.duration
-        while not stop.is_set():
-            if not logger.running:
-                print(f"hil log: error: lcm-logger exited ({logger.proc.returncode})",
-                      file=sys.stderr)
-                return 1
-            rem = 0.2 if end is None else min(0.2, end - time.monotonic())
-            if rem <= 0:
-                break
-            stop.wait(rem)
+        if not _record_until(logger, stop, args.duration):
+            print(f"hil log: error: lcm-logger exited ({logger.proc.returncode})",
+                  file=sys.stderr)
+            return 1
         try:  # everything published before the stop is in the file
             logger.sync(lc, min(args.sync_timeout, 2.0))
         except (RuntimeError, TimeoutError) as e:
@@ -306,14 +316,15 @@ def spy_command(url: str | None = None, cache_dir: str | None = None) -> tuple[l
 
 def spy_main(argv: Sequence[str] | None = None) -> int:
     ap = ArgParser(prog="hil spy", description="lcm-spy with the hubo_lcm types on CLASSPATH.")
-    ap.add_argument("--url", type=_url_arg(True), default=None,
+    ap.add_argument("--lcm-url", type=_url_arg(True), default=None,
                     help=f"LCM URL (default {channels.DEFAULT_HIL_URL}, or $LCM_DEFAULT_URL)")
+    renamed(ap, "--url", "--lcm-url")
     ap.add_argument("--cache-dir", type=dir_arg(), default=None,
                     help="where the types jar is cached")
     ap.add_argument("--print-command", action="store_true",
                     help="build the jar, print the command and CLASSPATH, do not launch")
     args = ap.parse_args(argv)
-    url = _resolved_url(ap, args.url, True)
+    url = _resolved_url(ap, args.lcm_url, True)
     try:
         cmd, env = spy_command(url, args.cache_dir)
     except (ToolNotFound, RuntimeError, subprocess.TimeoutExpired) as e:

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from robot.config import LCM_SCHEMES, ConfigError, build, check_lcm_url, existing_file, read_toml, url_ttl
+from robot.config import ConfigError, build, check_lcm_url, existing_file, read_toml
 from hil.control.params import ControllerParams
 from hil.safety import SafetySpec
 from hil.state_machine import StateMachineSpec

@@ -146,7 +146,8 @@ class CanRobotIO:
     def status_devices(self) -> list[StatusDevice]:
         """Per device: age, missed samples, error frames of its bus. Ages and misses
         from the device objects (cheap, every status); error frames from the
-        ``BusHealth`` snapshot (~0.1 ms), refreshed every ``health_every`` calls."""
+        ``BusHealth`` snapshot (it allocates per device: too slow for every status),
+        refreshed every ``health_every`` calls."""
         self._status_calls += 1
         if self._errs is None or self._status_calls % self.health_every == 0:
             h = self.bus.health()

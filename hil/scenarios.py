@@ -37,6 +37,7 @@ class ScenarioOptions:
     noise_scale: float = 0.0
     plot: str | None = None
     config: str | None = None          # controller TOML
+    params: ControllerParams | None = None  # instead of loading `config` (tests, ablations)
     ablation: str = "none"
     record: bool = False               # keep the telemetry trace (tests, plots)
 
@@ -80,7 +81,9 @@ def _jsonable(v):
 def controller_params(opts: ScenarioOptions) -> ControllerParams:
     if opts.ablation not in ABLATIONS:
         raise ValueError(f"--ablation must be one of {', '.join(ABLATIONS)}, got {opts.ablation!r}")
-    p = load_controller_params(opts.config)
+    if opts.params is not None and opts.config is not None:
+        raise ValueError("ScenarioOptions: give config (a TOML file) or params, not both")
+    p = opts.params if opts.params is not None else load_controller_params(opts.config)
     if opts.ablation == "no-step-time":
         p = dataclasses.replace(p, use_step_time=False)
     elif opts.ablation == "no-step-position":

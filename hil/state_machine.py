@@ -215,38 +215,47 @@ class StateMachine:
             return Decision(False, f"{k.value} refused in {s.value.upper()} ({detail}); "
                                    "send clear first")
         if k is K.STAND:
-            if s is State.INIT:
-                self._stand_queued = True
-                return Decision(True, "queued: stands when READY")
-            if s is State.READY:
-                self._go(State.STAND, "operator stand")
-                return Decision(True, "")
-            if s is State.STAND:
-                return Decision(True, "already standing")
-            return Decision(False, f"stand refused while {s.value}: send stop (the robot "
-                                   "finishes its step and stands)")
+            return self._stand(s)
         if k is K.WALK:
-            if s is State.STAND:
-                self._walk = OperatorIntent(Gait.WALK, cmd.steps, cmd.step_length,
-                                            cmd.step_width, cmd.step_time)
-                self.walk_started = False
-                self._go(State.WALK, f"operator walk (steps {cmd.steps or 'until stop'}, "
-                                     f"step length {cmd.step_length:g} m)")
-                return Decision(True, "")
-            if s in (State.WALK, State.STOPPING):
-                return Decision(False, f"walk refused: already {s.value}")
-            return Decision(False, f"walk refused in {s.value.upper()}: send stand first")
+            return self._walk_command(s, cmd)
         if k is K.STOP:
-            if s is State.WALK:
-                self._stop_pulse = True
-                self._go(State.STOPPING, "operator stop")
-                return Decision(True, "")
-            if s is State.STOPPING:
-                return Decision(True, "already stopping")
-            if s is State.STAND:
-                return Decision(True, "already standing")
-            return Decision(False, f"stop refused in {s.value.upper()}: not walking")
+            return self._stop(s)
         return Decision(False, f"unknown command {k!r}")  # pragma: no cover
+
+    def _stand(self, s: State) -> Decision:
+        if s is State.INIT:
+            self._stand_queued = True
+            return Decision(True, "queued: stands when READY")
+        if s is State.READY:
+            self._go(State.STAND, "operator stand")
+            return Decision(True, "")
+        if s is State.STAND:
+            return Decision(True, "already standing")
+        return Decision(False, f"stand refused while {s.value}: send stop (the robot "
+                               "finishes its step and stands)")
+
+    def _walk_command(self, s: State, cmd: OperatorCommand) -> Decision:
+        if s is State.STAND:
+            self._walk = OperatorIntent(Gait.WALK, cmd.steps, cmd.step_length,
+                                        cmd.step_width, cmd.step_time)
+            self.walk_started = False
+            self._go(State.WALK, f"operator walk (steps {cmd.steps or 'until stop'}, "
+                                 f"step length {cmd.step_length:g} m)")
+            return Decision(True, "")
+        if s in (State.WALK, State.STOPPING):
+            return Decision(False, f"walk refused: already {s.value}")
+        return Decision(False, f"walk refused in {s.value.upper()}: send stand first")
+
+    def _stop(self, s: State) -> Decision:
+        if s is State.WALK:
+            self._stop_pulse = True
+            self._go(State.STOPPING, "operator stop")
+            return Decision(True, "")
+        if s is State.STOPPING:
+            return Decision(True, "already stopping")
+        if s is State.STAND:
+            return Decision(True, "already standing")
+        return Decision(False, f"stop refused in {s.value.upper()}: not walking")
 
     # ------------------------------------------------------------ faults
     def fault(self, reason: str) -> bool:

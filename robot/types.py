@@ -27,6 +27,10 @@ ANKLE_INDEX = tuple(JOINT_NAMES.index(n) for n in ANKLE_JOINTS)
 SERVO_INDEX = tuple(i for i in range(N_JOINTS) if i not in ANKLE_INDEX)
 
 
+# Telemetry.support: which feet carry the robot
+SUPPORT_DOUBLE, SUPPORT_LEFT, SUPPORT_RIGHT = 0, 1, 2
+
+
 class JointMode(enum.IntEnum):
     """Motor driver mode per joint (the CAN protocol uses the same numbers)."""
 
@@ -111,7 +115,7 @@ class Telemetry:
 
     t: float = 0.0
     phase: int = 0
-    support: int = 0              # 0 double, 1 left stance, 2 right stance
+    support: int = 0              # SUPPORT_DOUBLE, SUPPORT_LEFT or SUPPORT_RIGHT
     step_index: int = 0
     com: np.ndarray = field(default_factory=lambda: np.zeros(3))
     com_vel: np.ndarray = field(default_factory=lambda: np.zeros(2))

@@ -14,7 +14,7 @@ and publishes ``sim_ground_truth_t`` on ``HUBO_SIM_TRUTH`` every ``1/gt_rate_hz`
 seconds of *simulation* time (deterministic in lock-step). Ground truth is for
 evaluation only; the controller never subscribes to it (no "cheater mode").
 
-Wiring: the plant of the sim config, by name (``sim_target.hil_sim.PLANTS``)::
+Wiring: the plant of the sim config, by name (``sim_target.sim_config.PLANTS``)::
 
     [plant]
     name = "bridged_robot_sim"

@@ -15,12 +15,16 @@ import numpy as np
 
 from robot import MODEL_PATH
 from robot.kinematics import LegKinematics
-from robot.types import JOINT_NAMES, ImuData, JointCommands, SensorData, Wrench
+from robot.types import JOINT_NAMES, ImuData, JointCommands, JointMode, SensorData, Wrench
 
 from .motor_driver import MotorDriverBank
 from .terrain import Block, blocks_mjcf
 
 SOLE_GEOMS = ("l_sole_geom", "r_sole_geom")
+PAYLOAD_MAX_KG = 40.0
+HOLD_KP, HOLD_KD = 5000.0, 40.0   # the servos holding the initial pose until the first command
+START_CLEARANCE_M = 0.0005        # the soles start this far above the floor (no initial penetration)
+FALLEN_PELVIS_FRACTION = 0.6      # fallen: the pelvis below this fraction of its standing height
 
 
 @dataclass
@@ -38,8 +42,8 @@ class GroundTruth:
 class RobotSim:
     def __init__(self, model_path: str = MODEL_PATH, payload_kg: float = 0.0, blocks: list[Block] | None = None,
                  com_height: float = 0.90, step_width: float = 0.2, damping_kd: float = 5.0):
-        if not (0.0 <= payload_kg <= 40.0):
-            raise ValueError(f"payload_kg must be in [0, 40] kg, got {payload_kg}")
+        if not (0.0 <= payload_kg <= PAYLOAD_MAX_KG):
+            raise ValueError(f"payload_kg must be in [0, {PAYLOAD_MAX_KG:g}] kg, got {payload_kg}")
         xml = open(model_path).read()
         if blocks:
             xml = xml.replace("<!-- terrain -->", "")
@@ -92,17 +96,17 @@ class RobotSim:
         d.qpos[0:3] = kin.q_ik[0:3]
         d.qpos[3] = 1.0
         d.qpos[self.jnt_qadr] = q
-        d.qpos[2] += 0.0005
+        d.qpos[2] += START_CLEARANCE_M
         d.qvel[:] = 0
         mujoco.mj_forward(m, d)
         self.nominal_pelvis_z = float(d.qpos[2])
         self.q_init = q.copy()
         # hold the pose with the servos until the controller's first command
         cmd = JointCommands.safe()
-        cmd.mode[:] = 2
+        cmd.mode[:] = int(JointMode.IMPEDANCE)
         cmd.q_des[:] = q
-        cmd.kp[:] = 5000.0
-        cmd.kd[:] = 40.0
+        cmd.kp[:] = HOLD_KP
+        cmd.kd[:] = HOLD_KD
         self.drivers.set(cmd)
 
     # -- plant interface ---------------------------------------------------------------
@@ -167,5 +171,5 @@ class RobotSim:
                 if gid in (c.geom1, c.geom2):
                     contact[k] = True
         pz = float(d.qpos[2])
-        fallen = self._bad_contact is not None or self._min_pelvis < 0.6 * self.nominal_pelvis_z
+        fallen = self._bad_contact is not None or self._min_pelvis < FALLEN_PELVIS_FRACTION * self.nominal_pelvis_z
         return GroundTruth(self.time, com, v, cp, (contact[0], contact[1]), self._bad_contact, pz, fallen)

@@ -462,7 +462,10 @@ class Rig:
     def __init__(self, work: Path, *, clock: str = "lockstep", lcm_port: int = 7667,
                  idle_timeout_s: float = 60.0, res: dict | None = None, rt: bool = False):
         from drivers.bus_config import load_bus_config
-        from hil.hil_run import child_env, sim_config, toml_dumps
+        import tomli_w
+
+        from hil.hil_run_children import child_env
+        from hil.hil_run_config import sim_config
         from lcmtypes import channels
         self.work = work
         work.mkdir(parents=True, exist_ok=True)
@@ -472,8 +475,7 @@ class Rig:
         self.env = child_env(self.url)
         self.bus_cfg = load_bus_config(CONFIG / "buses.toml")
         self.sim_path = work / "sim.toml"
-        self.sim_path.write_text(toml_dumps(sim_config(self.url, clock, idle_timeout_s),
-                                            inline={"args"}))
+        self.sim_path.write_text(tomli_w.dumps(sim_config(self.url, clock, idle_timeout_s)))
         self.res = res if res is not None else {}
         self.sims: list = []            # every fake robot started (restarts append)
         self.ctl = None
@@ -484,9 +486,9 @@ class Rig:
         return self.sims[-1] if self.sims else None
 
     def _spawn(self, name: str, argv: list[str]):
-        from hil.hil_run import _spawn
+        from hil.hil_run_children import spawn
         sim_rt = self.rt and name.startswith("sim")     # as hil run places the fake robot
-        c = _spawn(name, argv, self.env, False, cpu=0 if sim_rt else None,
+        c = spawn(name, argv, self.env, False, cpu=0 if sim_rt else None,
                    fifo=SIM_FIFO if sim_rt else 0)
         self.res.setdefault("sched", {})[name] = c.notes
         self.children.append(c)

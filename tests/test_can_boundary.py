@@ -31,9 +31,10 @@ import numpy as np
 import pytest
 
 from drivers import codec
-from drivers import frame_io as fio
+from drivers import frame
 from drivers import protocol as p
 from drivers.errors import ERROR_KINDS, make_error_frame
+from drivers.python_can_io import PythonCanIO
 from robot.types import JointMode
 from tests.test_can_netns import ROOT, _netns_available, _run_in_netns
 from tests.test_can_robot_bus import DT, impedance, rig, run
@@ -57,33 +58,33 @@ def odd(**kw) -> SimpleNamespace:
 
 # (name, object, reason the transport drops it)
 MALFORMED = [
-    ("data 300 bytes", odd(data=bytearray(300)), fio.R_LENGTH),
-    ("classical 9 bytes", odd(data=bytearray(9)), fio.R_LENGTH),
-    ("FD 9 bytes", odd(is_fd=True, data=bytearray(9)), fio.R_LENGTH),
-    ("FD 65 bytes", odd(is_fd=True, data=bytearray(65)), fio.R_LENGTH),
-    ("error frame 12 bytes", odd(is_error_frame=True, data=bytearray(12)), fio.R_LENGTH),
-    ("id 0x800 standard", odd(arbitration_id=0x800), fio.R_ID),
-    ("id 2**29 extended", odd(arbitration_id=1 << 29, is_extended_id=True), fio.R_ID),
-    ("id -1", odd(arbitration_id=-1), fio.R_ID),
-    ("id 2**64", odd(arbitration_id=1 << 64, is_extended_id=True), fio.R_ID),
-    ("id float", odd(arbitration_id=1028.0), fio.R_TYPE),
-    ("id bool", odd(arbitration_id=True), fio.R_TYPE),
-    ("id None", odd(arbitration_id=None), fio.R_TYPE),
-    ("data str", odd(data="abcdefgh"), fio.R_TYPE),
-    ("data list", odd(data=[1] * 8), fio.R_TYPE),
-    ("data None", odd(data=None), fio.R_TYPE),
-    ("flag str", odd(is_extended_id="no"), fio.R_TYPE),
-    ("flag int", odd(is_fd=1), fio.R_TYPE),
-    ("remote with data", odd(is_remote_frame=True, data=bytearray(1)), fio.R_FLAGS),
-    ("remote FD", odd(is_remote_frame=True, is_fd=True, data=bytearray()), fio.R_FLAGS),
+    ("data 300 bytes", odd(data=bytearray(300)), frame.R_LENGTH),
+    ("classical 9 bytes", odd(data=bytearray(9)), frame.R_LENGTH),
+    ("FD 9 bytes", odd(is_fd=True, data=bytearray(9)), frame.R_LENGTH),
+    ("FD 65 bytes", odd(is_fd=True, data=bytearray(65)), frame.R_LENGTH),
+    ("error frame 12 bytes", odd(is_error_frame=True, data=bytearray(12)), frame.R_LENGTH),
+    ("id 0x800 standard", odd(arbitration_id=0x800), frame.R_ID),
+    ("id 2**29 extended", odd(arbitration_id=1 << 29, is_extended_id=True), frame.R_ID),
+    ("id -1", odd(arbitration_id=-1), frame.R_ID),
+    ("id 2**64", odd(arbitration_id=1 << 64, is_extended_id=True), frame.R_ID),
+    ("id float", odd(arbitration_id=1028.0), frame.R_TYPE),
+    ("id bool", odd(arbitration_id=True), frame.R_TYPE),
+    ("id None", odd(arbitration_id=None), frame.R_TYPE),
+    ("data str", odd(data="abcdefgh"), frame.R_TYPE),
+    ("data list", odd(data=[1] * 8), frame.R_TYPE),
+    ("data None", odd(data=None), frame.R_TYPE),
+    ("flag str", odd(is_extended_id="no"), frame.R_TYPE),
+    ("flag int", odd(is_fd=1), frame.R_TYPE),
+    ("remote with data", odd(is_remote_frame=True, data=bytearray(1)), frame.R_FLAGS),
+    ("remote FD", odd(is_remote_frame=True, is_fd=True, data=bytearray()), frame.R_FLAGS),
     ("remote error", odd(is_remote_frame=True, is_error_frame=True, data=bytearray()),
-     fio.R_FLAGS),
-    ("error FD", odd(is_error_frame=True, is_fd=True), fio.R_FLAGS),
-    ("bit-rate switch, classical", odd(bitrate_switch=True), fio.R_FLAGS),
-    ("error state, classical", odd(error_state_indicator=True), fio.R_FLAGS),
-    ("remote frame", odd(is_remote_frame=True, data=bytearray()), fio.R_REMOTE),
+     frame.R_FLAGS),
+    ("error FD", odd(is_error_frame=True, is_fd=True), frame.R_FLAGS),
+    ("bit-rate switch, classical", odd(bitrate_switch=True), frame.R_FLAGS),
+    ("error state, classical", odd(error_state_indicator=True), frame.R_FLAGS),
+    ("remote frame", odd(is_remote_frame=True, data=bytearray()), frame.R_REMOTE),
     ("not a frame", SimpleNamespace(timestamp=0.0, channel=None, is_rx=True),
-     fio.R_NOT_A_FRAME),
+     frame.R_NOT_A_FRAME),
 ]
 
 
@@ -136,14 +137,14 @@ def test_malformed_frames_on_every_virtual_bus_are_counted_and_change_nothing():
             expected[reason] += TICKS
         h = host.health()
         for b in h.buses:
-            transport = {r: n for r, n in b.rejected.items() if r != fio.R_EXTENDED}
+            transport = {r: n for r, n in b.rejected.items() if r != frame.R_EXTENDED}
             assert transport == dict(expected), b.name
-            assert b.rejected[fio.R_EXTENDED] == TICKS      # the protocol's own drop
+            assert b.rejected[frame.R_EXTENDED] == TICKS      # the protocol's own drop
             assert b.malformed == sum(expected.values())
             assert b.error_frames == TICKS * (2 + len(ERROR_KINDS))
-            dev = {r: n for r, n in emu.stats.rejected[b.name].items() if r != fio.R_EXTENDED}
+            dev = {r: n for r, n in emu.stats.rejected[b.name].items() if r != frame.R_EXTENDED}
             assert dev == dict(expected), b.name
-            assert emu.stats.rejected[b.name][fio.R_EXTENDED] == TICKS
+            assert emu.stats.rejected[b.name][frame.R_EXTENDED] == TICKS
         assert emu.stats.error_frames_in == len(h.buses) * TICKS * (2 + len(ERROR_KINDS))
         # the short / bad-key frames on protocol ids: decode errors, on both sides
         assert h.device("l_knee").decode_errors == 2 * TICKS          # FD 12 + short fb
@@ -172,19 +173,19 @@ def test_python_can_io_survives_a_failing_bus_and_a_flood():
         def recv(self, timeout):
             raise can.CanOperationError("bus down")
 
-    io = fio.PythonCanIO(Broken())
-    assert io.recv() is None and io.rejected == {fio.R_RECV: 1}
+    io = PythonCanIO(Broken())
+    assert io.recv() is None and io.rejected == {frame.R_RECV: 1}
     ch = "boundary-flood"
     a = can.Bus(interface="virtual", channel=ch, ignore_config=True)
     b = can.Bus(interface="virtual", channel=ch, ignore_config=True)
     try:
-        for _ in range(fio.MAX_SKIP + 3):
+        for _ in range(frame.MAX_SKIP + 3):
             a.send(odd(data=bytearray(300)))
         a.send(msg(p.SYNC_ID, b"\x07"))
-        io = fio.PythonCanIO(b)
+        io = PythonCanIO(b)
         assert io.recv() is None                      # MAX_SKIP dropped, then a pause
         assert io.recv() == (p.SYNC_ID, b"\x07", 0)
-        assert io.rejected == {fio.R_LENGTH: fio.MAX_SKIP + 3}
+        assert io.rejected == {frame.R_LENGTH: frame.MAX_SKIP + 3}
     finally:
         a.shutdown()
         b.shutdown()

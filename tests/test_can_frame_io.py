@@ -1,11 +1,10 @@
 """``drivers.frame_io``: the hot-path frame I/O sends exactly python-can's bytes.
 
-The udp_multicast datagram of every frame the protocol sends (each id, length and
-flag combination used by the drivers and the fake robot, plus error frames and CAN
-FD) equals python-can's own ``pack_message`` for random data, and a cross-process-
-free round trip inside a private network namespace shows both directions (our send
--> python-can's recv, python-can's send -> our recv) and a foreign datagram counted,
-not raised."""
+A cross-process-free round trip inside a private network namespace shows both
+directions (our send -> python-can's recv, python-can's send -> our recv) and a
+foreign datagram counted, not raised; the echo filter drops exactly the own
+direction. (The datagram layout against python-can's ``pack_message``:
+``tests/test_drivers_wire_format.py``.)"""
 from __future__ import annotations
 
 import json
@@ -15,55 +14,13 @@ import textwrap
 
 import can
 import pytest
-from can.interfaces.udp_multicast.utils import pack_message
 
 from drivers import codec
 from drivers import protocol as p
-from drivers.errors import ERROR_KINDS, make_error_frame
-from drivers.frame_io import F_ERROR, F_EXTENDED, F_FD, PythonCanIO, _template, message_frame
+from drivers.errors import make_error_frame
+from drivers.frame import F_ERROR, F_EXTENDED, F_FD, message_frame
+from drivers.python_can_io import PythonCanIO
 from tests.test_can_netns import ROOT, _netns_available, _run_in_netns
-
-
-def _protocol_frames() -> list[tuple[int, int, bool]]:
-    """(id, dlc, error) of every frame kind on the wire."""
-    out = {(p.SYNC_ID, 1, False), (p.ESTOP_ID, 2, False)}
-    for j, node in p.MOTOR_NODES.items():
-        for func, dlc in ((p.Func.MOTOR_CMD, 8), (p.Func.MOTOR_MODE, 2),
-                          (p.Func.CLEAR_FAULT, 2), (p.Func.MOTOR_FB, 8),
-                          (p.Func.MOTOR_STATUS, 7)):
-            out.add((p.frame_id(func, node), dlc, False))
-    for node in p.FT_NODES.values():
-        for func, dlc in ((p.Func.FT_FORCE, 8), (p.Func.FT_TORQUE, 8), (p.Func.FT_TARE, 2)):
-            out.add((p.frame_id(func, node), dlc, False))
-    for node in p.IMU_NODES.values():
-        for func in (p.Func.IMU_QUAT, p.Func.IMU_GYRO, p.Func.IMU_ACCEL):
-            out.add((p.frame_id(func, node), 8, False))
-    for kind in ERROR_KINDS:
-        arb, data = make_error_frame(kind)
-        out.add((arb, len(data), True))
-    return sorted(out)
-
-
-@pytest.mark.parametrize("fd", [False, True])
-def test_template_bytes_equal_python_can_pack_message(fd):
-    rng = random.Random(7)
-    frames = _protocol_frames()
-    assert len(frames) > 60
-    for arb, dlc, error in frames:
-        if fd and error:
-            continue
-        t = _template(arb, dlc, error, fd)
-        assert t is not None, (arb, dlc, error)
-        for _ in range(5):
-            data = bytes(rng.randrange(256) for _ in range(dlc))
-            ref = pack_message(can.Message(arbitration_id=arb, is_extended_id=False, data=data,
-                                           is_error_frame=error, is_fd=fd, bitrate_switch=fd))
-            assert t.head + data + t.tail == ref, (hex(arb), dlc, error)
-    # a CAN FD frame longer than 8 bytes has the same shape
-    t = _template(0x401, 64, False, True)
-    data = bytes(range(64))
-    assert t.head + data + t.tail == pack_message(can.Message(
-        arbitration_id=0x401, is_extended_id=False, data=data, is_fd=True, bitrate_switch=True))
 
 
 def test_python_can_io_on_virtual_bus_round_trip():
@@ -93,7 +50,8 @@ ROUND_TRIP = textwrap.dedent(r'''
     import can
     from drivers.bus_config import load_bus_config
     from drivers.factory import open_buses, close_buses
-    from drivers.frame_io import UdpMulticastIO, frame_io, F_ERROR
+    from drivers.frame_io import frame_io
+    from drivers.frame import F_ERROR
     from drivers.errors import make_error_frame
     cfg = load_bus_config(sys_argv_buses).with_ports(47100)
     spec = cfg.buses[0]
@@ -160,7 +118,7 @@ def test_udp_multicast_io_round_trip_in_private_netns(tmp_path):
 
 
 def test_echo_filter_program_shape():
-    from drivers.frame_io import DROP, echo_filter_program
+    from drivers.echo_filter import DROP, echo_filter_program
     for role in ("host", "device"):
         prog = echo_filter_program(role)
         assert len(prog) < 64 and prog[-1] == (0x06, 0, 0, 0xFFFFFFFF)
@@ -177,7 +135,7 @@ FILTER = textwrap.dedent(r'''
     import can
     from drivers.bus_config import load_bus_config
     from drivers.factory import open_buses, close_buses
-    from drivers.frame_io import frame_io, F_ERROR
+    from drivers.frame_io import frame_io
     from drivers.errors import make_error_frame
     cfg = load_bus_config(sys_argv_buses).with_ports(47200)
     spec = cfg.buses[0]

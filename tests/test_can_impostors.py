@@ -32,8 +32,9 @@ from hil.control.params import ControllerParams
 from robot.types import JOINT_NAMES, JointMode
 from hil.robot_io import CanRobotIO
 from hil.safety import SafetyMonitor, SafetySpec
-from sim_target.can_emulator import (CONFLICT_EVIDENCE, CanEmulator, DeviceFault,
-                                     EmulatorConfig, FaultSpec, Window)
+from sim_target.can_emulator import CanEmulator, EmulatorConfig
+from sim_target.devices import CONFLICT_EVIDENCE
+from sim_target.faults import DeviceFault, FaultSpec, Window
 from tests.test_can_fakeplant import FakePlant
 from tests.test_can_robot_bus import DT, base_config, impedance, rig, run
 

@@ -23,9 +23,10 @@ from drivers.factory import close_buses, open_buses
 from drivers.robot_bus import RobotBus
 from robot.types import JOINT_NAMES, JointCommands, JointMode
 from hil.robot_io import CanRobotIO
-from sim_target.can_emulator import (CanEmulator, DeviceFault, EmulatorConfig,
-                                     ErrorFrameFault, FaultSpec, LatencySpec, NoiseSpec,
-                                     Window)
+from sim_target.can_emulator import CanEmulator, EmulatorConfig
+from sim_target.emulator_config import LatencySpec
+from sim_target.faults import DeviceFault, ErrorFrameFault, FaultSpec, Window
+from sim_target.sensor_model import EXACT, SensorNoise
 from tests.test_can_fakeplant import FakePlant
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -142,8 +143,9 @@ def test_split_read_write_command_acts_in_the_next_period():
 
 
 def test_runs_are_deterministic_with_noise():
-    noise = NoiseSpec(seed=7, qd_rad_s=0.01, tau_nm=0.5, force_n=2.0, torque_nm=0.2,
-                      quat_rad=0.003, gyro_rad_s=0.01, accel_m_s2=0.1, force_bias_n=3.0)
+    noise = SensorNoise(dataclasses.replace(EXACT, qd_rad_s=0.01, tau_nm=0.5, force_n=2.0, torque_nm=0.2,
+                                            quat_rad=0.003, gyro_rad_s=0.01, accel_m_s2=0.1, force_bias_n=3.0),
+                        seed=7)
     cfg = EmulatorConfig(noise=noise, faults=FaultSpec(drop_fraction=0.05))
     results = []
     for _ in range(2):
@@ -347,7 +349,7 @@ def test_saturated_sensor_flag_and_range_limit():
 
 
 def test_tare_removes_the_bias_and_latency_delays_the_sample():
-    noise = NoiseSpec(seed=3, force_bias_n=20.0, torque_bias_nm=2.0)
+    noise = SensorNoise(dataclasses.replace(EXACT, force_bias_n=20.0, torque_bias_nm=2.0), seed=3)
     cfg = EmulatorConfig(noise=noise, latency=LatencySpec(ft_ticks=2))
     with rig(cfg) as (host, emu, plant):
         s = run(host, impedance(), 10)[-1]
@@ -414,8 +416,8 @@ def _realtime_pair(latency: LatencySpec):
         buses = open_buses(cfg)
         emu = CanEmulator(FakePlant(q0=0.1), cfg,
                           EmulatorConfig(clock="realtime", latency=latency,
-                                         noise=NoiseSpec(seed=3, qd_rad_s=0.01, force_n=1.0,
-                                                         gyro_rad_s=0.01)),
+                                         noise=SensorNoise(dataclasses.replace(
+                                             EXACT, qd_rad_s=0.01, force_n=1.0, gyro_rad_s=0.01), seed=3)),
                           buses=buses)
         sent: list = []
         emu._send = lambda side, arb, data, error=False, sent=sent: sent.append(

@@ -13,10 +13,11 @@ from pathlib import Path
 
 import pytest
 
-from drivers.bus_config import ConfigError, load_bus_config
+from drivers.bus_config import load_bus_config
 from drivers.robot_bus import RobotBus
+from robot.config import ConfigError
 from robot.types import JointCommands, JointMode
-from sim_target import hil_sim
+from sim_target import hil_sim, sim_config
 from tests.test_can_fakeplant import FakePlant
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,7 +30,7 @@ def raw() -> dict:
 
 
 def test_shipped_sim_config_loads():
-    cfg = hil_sim.load_sim_config(SIM)
+    cfg = sim_config.load_sim_config(SIM)
     assert cfg.emulator.clock == "lockstep" and cfg.emulator.control_rate_hz == 500
     assert cfg.plant == "robot_sim" and cfg.plant_args == {}
     assert cfg.buses.buses[0].interface == "udp_multicast"
@@ -41,7 +42,7 @@ def _bad(mutate, match):
     d = copy.deepcopy(raw())
     mutate(d)
     with pytest.raises(ConfigError, match=match):
-        hil_sim.parse_sim_config(d, SIM.parent, "sim_can.toml")
+        sim_config.parse_sim_config(d, SIM.parent, "sim_can.toml")
 
 
 def test_sim_config_errors_name_field_and_limit():
@@ -91,7 +92,7 @@ def test_old_factory_form_names_a_project_plant():
     d = raw()
     d["plant"] = {"factory": "sim_target.lcm_sim_bridge:bridged_robot_sim",
                   "args": {"url": "udpm://239.255.76.67:7667?ttl=0", "gantry": True}}
-    cfg = hil_sim.parse_sim_config(d, SIM.parent)
+    cfg = sim_config.parse_sim_config(d, SIM.parent)
     assert cfg.plant == "bridged_robot_sim"
     assert cfg.plant_args == {"url": "udpm://239.255.76.67:7667?ttl=0", "gantry": True}
 
@@ -103,7 +104,7 @@ def test_fault_tables_parse():
                    "delay": [{"device": "ft_left", "ticks": 2}],
                    "saturate": [{"device": "imu"}],
                    "error_frames": [{"bus": "ft", "kind": "bus_off", "at_step": 3}]}
-    f = hil_sim.parse_sim_config(d, SIM.parent).emulator.faults
+    f = sim_config.parse_sim_config(d, SIM.parent).emulator.faults
     assert f.silence[0].window.active(15) and not f.silence[0].window.active(21)
     assert f.delay[0].ticks == 2 and f.error_frames[0].kind == "bus_off"
 
@@ -121,8 +122,8 @@ def test_main_reports_bad_config(tmp_path, capsys):
 
 def test_run_serves_lockstep_in_a_thread_until_max_steps():
     buses = load_bus_config(ROOT / "config/buses.toml").as_virtual(f"sim-{uuid.uuid4().hex}")
-    cfg = hil_sim.parse_sim_config(raw(), SIM.parent, buses=buses)
-    cfg = dataclasses.replace(cfg, run=hil_sim.RunSpec(idle_timeout_s=5.0, max_steps=40))
+    cfg = sim_config.parse_sim_config(raw(), SIM.parent, buses=buses)
+    cfg = dataclasses.replace(cfg, run=sim_config.RunSpec(idle_timeout_s=5.0, max_steps=40))
     result: dict = {}
     out = io.StringIO()
 
@@ -153,7 +154,7 @@ def test_run_serves_lockstep_in_a_thread_until_max_steps():
 def _virtual_sim_config(tmp_path: Path) -> Path:
     """sim_can.toml on python-can ``virtual`` buses (unique channels): in-process, no
     traffic leaves this process."""
-    from hil.hil_run import toml_dumps
+    from tomli_w import dumps as toml_dumps
     buses = tomllib.load(open(ROOT / "config" / "buses.toml", "rb"))
     tag = uuid.uuid4().hex
     for b in buses["bus"]:
@@ -162,7 +163,7 @@ def _virtual_sim_config(tmp_path: Path) -> Path:
     (tmp_path / "buses.toml").write_text(toml_dumps(buses))
     sim = raw()
     sim["buses"] = "buses.toml"
-    (tmp_path / "sim.toml").write_text(toml_dumps(sim, inline={"args"}))
+    (tmp_path / "sim.toml").write_text(toml_dumps(sim))
     return tmp_path / "sim.toml"
 
 

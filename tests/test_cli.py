@@ -36,7 +36,7 @@ def test_walk_scenario_over_can_end_to_end():
     p = run("scenario", "walk", "--steps", "3", "--transport", "can", "--json", timeout=300)
     assert p.returncode == 0, p.stderr[-2000:]
     d = json.loads(p.stdout.strip().splitlines()[-1])
-    assert d["transport"] == "can" and d["survived"] is True and d["steps_completed"] >= 3
+    assert d["transport"] == "can" and d["survived"] is True and d["steps_completed"] == 3   # as direct mode counts
 
 
 def test_can_transport_refuses_direct_only_options():

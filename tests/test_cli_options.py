@@ -74,7 +74,7 @@ TOOLS: dict[tuple[str, ...], tuple[list[str], list[str], list[str]]] = {
 
 ROWS: list[tuple[tuple[str, ...], str, tuple[str, ...]]] = [
     *[(("scenario", "stand"), o, v) for o, v in [
-        ("--duration", NUM), ("--push-impulse", NUM), ("--push-direction", CHOICE),
+        ("--duration", NUM), ("--impulse", NUM), ("--direction", CHOICE),
         ("--push-duration", NUM + ("0",)), *COMMON]],
     *[(("scenario", "walk"), o, v) for o, v in [
         ("--steps", INT + ("0",)), ("--step-length", NUM), ("--step-width", NUM),
@@ -90,33 +90,34 @@ ROWS: list[tuple[tuple[str, ...], str, tuple[str, ...]]] = [
         ("--amplitude", NUM), ("--freqs", NUM + ("0.3,,1", "0.3,x"))]],
     *[(("run",), o, v) for o, v in [
         ("--clock", CHOICE), ("--commands", CHOICE), ("--steps", INT + ("0",)),
-        ("--step-length", NUM), ("--stand-s", NUM), ("--push-impulse", NUM),
-        ("--push-direction", CHOICE), ("--push-duration", NUM + ("0",)), ("--push-when", CHOICE),
+        ("--step-length", NUM), ("--stand-s", NUM), ("--impulse", NUM),
+        ("--direction", CHOICE), ("--push-duration", NUM + ("0",)), ("--push-when", CHOICE),
         ("--push-after-steps", INT), ("--push-swing-delay", NUM),
         ("--plot", IMAGE_OUT[1:]),                      # '' = no plot
-        ("--log", FILE_OUT), ("--workdir", DIR), ("--lcm-port", INT + ("70000",)),
+        ("--log", FILE_OUT), ("--workdir", DIR), ("--lcm-url", URL + ("memq://",)),
+        ("--noise-scale", NUM), ("--seed", INT),
         ("--telemetry-rate", NUM), ("--sim-cpu", INT), ("--sim-fifo", INT), ("--timeout", NUM)]],
     *[(("sim",), o, v) for o, v in [
         ("--config", FILE_IN), ("--plant", CHOICE + ("os:system",)), ("--max-steps", INT),
-        ("--idle-timeout", NUM)]],
+        ("--idle-timeout", NUM), ("--noise-scale", NUM), ("--seed", INT)]],
     *[(("controller",), o, v) for o, v in [
         ("--config", FILE_IN), ("--clock", CHOICE), ("--buses", FILE_IN),
         ("--port-base", INT + ("70000",)), ("--lcm-url", URL), ("--script", FILE_IN),
         ("--duration", NUM), ("--max-ticks", INT), ("--telemetry-rate", NUM)]],
     *[(("cmd",), o, v) for o, v in [
-        ("--url", URL), ("--timeout", NUM), ("--retries", INT), ("--lease", INT),
+        ("--lcm-url", URL), ("--timeout", NUM), ("--retries", INT), ("--lease", INT),
         ("--key", KEY), ("--operator", TEXT)]],
     (("cmd", "take"), "--hold-s", NUM),
     *[(("cmd", "walk"), o, v) for o, v in [
         ("--steps", INT), ("--step-length", NUM), ("--step-width", NUM), ("--step-time", NUM)]],
     *[(("cmd", "push"), o, v) for o, v in [
-        ("--impulse", NUM), ("--direction", CHOICE), ("--duration", NUM)]],
+        ("--impulse", NUM), ("--direction", CHOICE), ("--push-duration", NUM)]],
     *[(("console",), o, v) for o, v in [
-        ("--url", URL), ("--interval", NUM), ("--duration", NUM), ("--key", KEY)]],
+        ("--lcm-url", URL), ("--interval", NUM), ("--duration", NUM), ("--key", KEY)]],
     *[(("log",), o, v) for o, v in [
-        ("--output", FILE_OUT), ("--url", URL + ("memq://",)), ("--channel", REGEX),
+        ("--output", FILE_OUT), ("--lcm-url", URL + ("memq://",)), ("--channel", REGEX),
         ("--duration", NUM), ("--plot", IMAGE_OUT), ("--sync-timeout", NUM)]],
-    *[(("spy",), o, v) for o, v in [("--url", URL), ("--cache-dir", DIR)]],
+    *[(("spy",), o, v) for o, v in [("--lcm-url", URL), ("--cache-dir", DIR)]],
     *[(("plot",), o, v) for o, v in [
         ("--output", IMAGE_OUT), ("--title", TEXT), ("--channel", TEXT), ("--t0", NUM),
         ("--t1", NUM)]],
@@ -158,8 +159,8 @@ GUARDS = {
     "run": ["hil.netns.exec_inside", "hil.hil_run.run"],
     "sim": ["sim_target.hil_sim.run"],
     "controller": ["drivers.robot_bus.RobotBus"],
-    "cmd": ["hil.operator._lcm", "lcm.LCM"],
-    "console": ["hil.operator._lcm", "lcm.LCM"],
+    "cmd": ["hil.operator_client.open_lcm", "lcm.LCM"],
+    "console": ["hil.operator_client.open_lcm", "lcm.LCM"],
     "log": ["hil.monitoring.LcmLogger.start", "lcm.LCM"],
     "spy": ["hil.monitoring.spy_command"],
     "plot": ["hil.plot.series_from_log"],

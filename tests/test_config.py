@@ -1,5 +1,8 @@
 """Typed configuration: missing, mistyped and out-of-range fields are named."""
+import copy
+import math
 import re
+import tomllib
 
 import pytest
 
@@ -7,14 +10,23 @@ from robot.config import ConfigError, config_path
 from hil.controller_config import load_controller_params
 
 
-def _write(tmp_path, text):
-    f = tmp_path / "c.toml"
-    f.write_text(text)
-    return str(f)
+def _shipped() -> dict:
+    with open(config_path("controller.toml"), "rb") as f:
+        return tomllib.load(f)
 
 
-def _base():
-    return open(config_path("controller.toml")).read()
+def _set(d: dict, dotted: str, value) -> None:
+    *tables, key = dotted.split(".")
+    for t in tables:
+        d = d[t]
+    d[key] = value
+
+
+def _drop(d: dict, dotted: str) -> None:
+    *tables, key = dotted.split(".")
+    for t in tables:
+        d = d[t]
+    del d[key]
 
 
 def test_default_config_loads():
@@ -23,18 +35,26 @@ def test_default_config_loads():
 
 
 @pytest.mark.parametrize("edit, needle", [
-    (lambda s: s.replace("dT_cpt = 0.10", "dT_cpt = 0.0"), "dT_cpt"),
-    (lambda s: s.replace("com_height = 0.90", 'com_height = "tall"'), "com_height"),
-    (lambda s: re.sub(r"(?m)^kf = .*$", "", s), "missing field kf"),
-    (lambda s: s.replace("[gait]", "[gait]\nbogus = 1"), "gait.bogus"),
-    (lambda s: re.sub(r"(?m)^step_time = [0-9.]+", "step_time = nan", s), "gait.step_time"),
-    (lambda s: re.sub(r"(?m)^dsp_time = [0-9.]+", "dsp_time = 0.9", s), "dsp_time"),
+    (lambda d: _set(d, "dT_cpt", 0.0), "dT_cpt"),
+    (lambda d: _set(d, "com_height", "tall"), "com_height"),
+    (lambda d: _drop(d, "kf"), "missing field kf"),
+    (lambda d: _set(d, "gait.bogus", 1), "gait.bogus"),
+    (lambda d: _set(d, "gait.step_time", math.nan), "gait.step_time"),
+    (lambda d: _set(d, "gait.dsp_time", 0.9), "dsp_time"),
 ])
-def test_bad_config_names_the_field(tmp_path, edit, needle):
+def test_bad_config_names_the_field(write_toml, edit, needle):
+    d = copy.deepcopy(_shipped())
+    edit(d)
     with pytest.raises(ConfigError, match=re.escape(needle)):
-        load_controller_params(_write(tmp_path, edit(_base())))
+        load_controller_params(str(write_toml("c.toml", d)))
+
+
+def test_the_shipped_values_written_back_load_unchanged(write_toml):
+    assert load_controller_params(str(write_toml("c.toml", _shipped()))) == load_controller_params()
 
 
 def test_not_toml(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_text("rate_hz = = 3")
     with pytest.raises(ConfigError, match="not valid TOML"):
-        load_controller_params(_write(tmp_path, "rate_hz = = 3"))
+        load_controller_params(str(f))

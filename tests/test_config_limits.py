@@ -23,7 +23,9 @@ from hil import controller_config, process_config
 from robot import config
 from robot.config import ConfigError, build, limit_text, missing_limits
 from hil.control.params import ControllerParams
-from sim_target import hil_sim
+from sim_target import emulator_config, faults, hil_sim, sim_config
+from sim_target import devices as sim_devices
+from sim_target.sensor_model import NoiseParams
 
 ROOT = Path(__file__).resolve().parents[1]
 CFG = ROOT / "config"
@@ -74,15 +76,16 @@ def test_every_numeric_field_of_every_file_kind_has_limits_and_a_unit():
     assert missing_limits(bus_config.ProtocolSpec, bus_config.LIMITS, "protocol.") == []
     assert missing_limits(bus_config.HostSpec, bus_config.LIMITS, "host.") == []
     assert missing_limits(bus_config.BusSpec, bus_config.LIMITS, "bus.") == []
-    sim = {"clock.": hil_sim.ClockSpec, "noise.": hil_sim.NoiseSpec,
-           "latency.": hil_sim.LatencySpec, "driver.": hil_sim.DriverSpec,
-           "run.": hil_sim.RunSpec, "fault.": hil_sim._DelayFault,
-           "faults.error_frames.": hil_sim.ErrorFrameFault}
+    sim = {"clock.": sim_config.ClockSpec, "noise.": sim_config.NoiseRun,
+           "latency.": emulator_config.LatencySpec, "driver.": sim_devices.DriverSpec,
+           "run.": sim_config.RunSpec, "fault.": sim_config.DelayFault,
+           "faults.error_frames.": faults.ErrorFrameFault}
     for prefix, cls in sim.items():
-        assert missing_limits(cls, hil_sim.LIMITS, prefix) == [], prefix
-    assert "faults.drop_fraction" in hil_sim.LIMITS
-    for plant in hil_sim.PLANTS.values():
-        assert missing_limits(plant.args, hil_sim.LIMITS, "plant.args.") == []
+        assert missing_limits(cls, sim_config.LIMITS, prefix) == [], prefix
+    assert missing_limits(NoiseParams, sim_config.LIMITS, "noise.") == []
+    assert "faults.drop_fraction" in sim_config.LIMITS
+    for plant in sim_config.PLANTS.values():
+        assert missing_limits(plant.args, sim_config.LIMITS, "plant.args.") == []
 
 
 def test_the_tables_have_no_entries_for_fields_that_do_not_exist():
@@ -173,13 +176,13 @@ def _sim_doc(field: str, value) -> tuple[dict, str]:
     return d, field
 
 
-@pytest.mark.parametrize("field, value", _limit_cases(hil_sim.LIMITS))
+@pytest.mark.parametrize("field, value", _limit_cases(sim_config.LIMITS))
 def test_sim_toml_limits(field, value):
     d, shown = _sim_doc(field, value)
     buses = bus_config.load_bus_config(CFG / "buses.toml").as_virtual(f"lim-{uuid.uuid4().hex}")
     with pytest.raises(ConfigError) as e:
-        hil_sim.parse_sim_config(d, CFG, "sim_can.toml", buses=buses)
-    _assert_names(e.value, "sim_can.toml", shown, value, hil_sim.LIMITS[field])
+        sim_config.parse_sim_config(d, CFG, "sim_can.toml", buses=buses)
+    _assert_names(e.value, "sim_can.toml", shown, value, sim_config.LIMITS[field])
 
 
 def test_shipped_files_load():
@@ -197,7 +200,7 @@ def _controller(tmp_path: Path, edit) -> str:
     edit(d)
     d["robot_model"] = d["robot_model"] if d["robot_model"].startswith("/") or \
         d["robot_model"] == "" else str(ROOT / d["robot_model"])
-    from hil.hil_run import toml_dumps
+    from tomli_w import dumps as toml_dumps
     p = tmp_path / "controller.toml"
     p.write_text(toml_dumps(d))
     return str(p)
@@ -240,7 +243,7 @@ def test_robot_model_must_be_an_mjcf_the_kinematics_loads(tmp_path):
 
 
 def _process(tmp_path: Path, edit, controller_edit=None) -> Path:
-    from hil.hil_run import toml_dumps
+    from tomli_w import dumps as toml_dumps
     d = toml("controller_process.toml")
     d["controller"] = _controller(tmp_path, controller_edit or (lambda c: None))
     d["buses"] = str(CFG / "buses.toml")
@@ -280,7 +283,7 @@ def test_issue_case_plant_factory_runs_nothing(tmp_path):
     d["plant"] = {"factory": "os:system", "args": {"command": f"touch {marker}"}}
     buses = bus_config.load_bus_config(CFG / "buses.toml").as_virtual(f"p-{uuid.uuid4().hex}")
     with pytest.raises(ConfigError, match="plant.factory = 'os:system': not one of the project's"):
-        hil_sim.parse_sim_config(d, CFG, "sim_can.toml", buses=buses)
+        sim_config.parse_sim_config(d, CFG, "sim_can.toml", buses=buses)
     with pytest.raises(ConfigError, match="must be one of robot_sim"):
         hil_sim.resolve_plant("os:system")
     assert not marker.exists()
@@ -290,17 +293,17 @@ def test_issue_case_noise_nan(tmp_path):
     d = toml("sim_can.toml")
     d["noise"]["q_rad"] = float("nan")
     with pytest.raises(ConfigError, match=r"sim_can\.toml: noise\.q_rad must be a finite number"):
-        hil_sim.parse_sim_config(d, CFG, "sim_can.toml")
+        sim_config.parse_sim_config(d, CFG, "sim_can.toml")
     from sim_target.sensor_model import NoiseParams
-    with pytest.raises(ValueError, match="NoiseParams.joint_vel must be a finite number >= 0"):
-        NoiseParams(joint_vel=float("nan"))
+    with pytest.raises(ValueError, match="NoiseParams.qd_rad_s must be a finite number >= 0"):
+        NoiseParams(qd_rad_s=float("nan"))
 
 
 def test_hil_sim_main_reports_a_bad_config_with_status_2(tmp_path, capsys):
     d = toml("sim_can.toml")
     d["buses"] = str(CFG / "buses.toml")
     d["noise"]["q_rad"] = float("inf")
-    from hil.hil_run import toml_dumps
+    from tomli_w import dumps as toml_dumps
     text = toml_dumps({k: v for k, v in d.items() if k != "noise"}) + "\n[noise]\nq_rad = inf\n"
     p = tmp_path / "sim.toml"
     p.write_text(text)

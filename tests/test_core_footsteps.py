@@ -1,5 +1,4 @@
 """Footstep plan and CP end-of-step recursion."""
-import math
 
 import pytest
 

@@ -1,7 +1,10 @@
 """Swing-foot trajectory: lift, travel, land; retargeting; late touchdown."""
+import math
+
 import numpy as np
 
 from hil.control.swing_trajectory import SwingTrajectory
+from hil.control.touchdown import TouchdownBlend
 
 DT = 0.002
 H = 0.05
@@ -66,21 +69,15 @@ def test_late_touchdown_keeps_reaching_down_until_contact():
 
 def _blend_run(off, T=0.1, vz=0.15):
     """The landing foot's command from touchdown on (anchor at the origin), tick by tick."""
-    import dataclasses
-    import math
-
-    from hil.control.controller import WalkingController
-    from hil.controller_config import load_controller_params
-    p = dataclasses.replace(load_controller_params(), touchdown_blend_s=T, touchdown_blend_vz=vz)
-    c = WalkingController(p)
-    c._step_base = None
-    c._td_blend = (0, 1.0, off)
+    blend = TouchdownBlend(0, 1.0, off)
     out = []
     anchor = (0.0, 0.0, 0.0)
     for i in range(int(round(1.0 / DT))):
-        fc = c._blend_touchdown(1.0 + i * DT, [anchor, (0.0, -0.2, 0.0)]) if c._td_blend else [anchor]
+        fc = blend.apply(1.0 + i * DT, [anchor, (0.0, -0.2, 0.0)], T, vz) if blend else None
+        if fc is None:
+            blend, fc = None, [anchor]
         out.append(fc[0])
-    return np.array(out), math
+    return np.array(out)
 
 
 def test_touchdown_command_joins_the_anchor_smoothly():
@@ -88,7 +85,7 @@ def test_touchdown_command_joins_the_anchor_smoothly():
     the anchor, and moves there with bounded rate: horizontally within
     touchdown_blend_s, vertically no faster than about touchdown_blend_vz."""
     off = (-0.02, 0.04, 0.05)           # an early, pushed landing: still 5 cm up
-    p, math = _blend_run(off)
+    p = _blend_run(off)
     assert np.allclose(p[0], off)
     assert np.allclose(p[int(0.1 / DT) + 1, :2], 0.0, atol=1e-9)       # xy joined after 0.1 s
     tz = 0.05 / 0.15

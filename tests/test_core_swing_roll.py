@@ -50,3 +50,24 @@ def test_roll_filter_takes_the_orientation_for_the_slow_part_and_damps_its_noise
 def test_roll_filter_rejects_a_bad_time_constant():
     with pytest.raises(ValueError, match="tau"):
         RollFilter(0.0, DT)
+
+
+def test_the_roll_lift_fades_in_after_liftoff():
+    from hil.control.swing_roll import ramped_swing_lift
+    full = swing_lift(-0.1, 0.0, (0.0, 0.2), (0.0, -0.1), 0.03)
+    rot = np.eye(3)
+    args = (-0.1, rot, (0.0, 0.2), (0.0, -0.1), 0.03)
+    assert ramped_swing_lift(*args, 0.0, 0.1) == 0.0
+    assert ramped_swing_lift(*args, 0.05, 0.1) == pytest.approx(0.5 * full)
+    assert ramped_swing_lift(*args, 0.1, 0.1) == full
+    assert ramped_swing_lift(*args, 0.05, 0.0) == full          # no ramp
+    turned = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])     # heading from the stance sole
+    assert ramped_swing_lift(-0.1, turned, (-0.3, 0.0), (0.0, 0.0), 0.03, 0.2, 0.1) == pytest.approx(full)
+
+
+def test_the_roll_filter_forgets_on_reset():
+    f = RollFilter(0.05, DT)
+    f.update(0.1, 0.0)
+    f.update(0.1, 1.0)
+    f.reset()
+    assert f.update(-0.02, 5.0) == -0.02

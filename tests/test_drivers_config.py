@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import tomllib
 import uuid
+import ast
 from pathlib import Path
 
 import can
@@ -12,7 +13,10 @@ import pytest
 
 from drivers import factory
 from drivers import protocol as p
+from drivers import bus_config
 from drivers.bus_config import ConfigError, load_bus_config, parse_bus_config
+from robot import config as robot_config
+from robot.config import missing_limits
 from robot.types import JOINT_NAMES
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -169,3 +173,22 @@ def test_open_virtual_buses_for_real():
     finally:
         factory.close_buses(a)
         factory.close_buses(b)
+
+
+def test_drivers_have_one_loader_one_error_class_and_every_number_a_limit_and_unit():
+    """drivers/ loads TOML only through robot.config (its one ConfigError); every
+    numeric field of a bus config has a (lo, hi, unit) entry."""
+    assert bus_config.ConfigError is robot_config.ConfigError
+    for path in sorted((ROOT / "drivers").glob("*.py")):
+        tree = ast.parse(path.read_text(), str(path))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ClassDef):
+                assert not node.name.endswith("ConfigError"), (path.name, node.name)
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                names = [a.name for a in node.names] + [getattr(node, "module", None) or ""]
+                assert not {"tomllib", "tomli", "toml"} & set(names), (path.name, names)
+    for prefix, cls in (("protocol.", bus_config.ProtocolSpec), ("host.", bus_config.HostSpec),
+                        ("bus.", bus_config.BusSpec)):
+        assert missing_limits(cls, bus_config.LIMITS, prefix) == [], prefix
+    for key, (lo, hi, unit) in bus_config.LIMITS.items():
+        assert lo <= hi and isinstance(unit, str) and unit.strip(), key

@@ -32,10 +32,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from drivers import codec
-from drivers import frame_io as fio
+from drivers import frame
 from drivers import protocol as p
 from drivers.factory import close_buses, open_buses
 from drivers.robot_bus import RobotBus
+from drivers.udp_multicast_io import MAX_DATAGRAM, UdpMulticastIO
 from robot.types import JointMode
 from sim_target.can_emulator import CanEmulator, EmulatorConfig
 from tests.test_can_fakeplant import FakePlant
@@ -110,21 +111,22 @@ def candidate(r: random.Random, counter: int, feedback: bool) -> tuple[int, byte
         fr = (r.randrange(0x800), bytes(r.getrandbits(8) for _ in range(r.randrange(9))), 0)
     elif k < 0.8:
         fr = (r.randrange(1 << 29), bytes(r.getrandbits(8) for _ in range(r.randrange(9))),
-              fio.F_ERROR)
+              frame.F_ERROR)
     elif k < 0.87:
         fr = (r.randrange(1 << 29), bytes(r.getrandbits(8) for _ in range(r.randrange(9))),
-              fio.F_EXTENDED)
+              frame.F_EXTENDED)
     else:
-        n = r.choice(sorted(fio.FD_LENGTHS) + [9, 13, 63, 65])
-        fr = (r.randrange(0x800), bytes(n), fio.F_FD)
+        n = r.choice(sorted(frame.FD_LENGTHS) + [9, 13, 63, 65])
+        fr = (r.randrange(0x800), bytes(n), frame.F_FD)
     if r.random() < 0.5:
         fr = mutate(r, *fr)
     return fr
 
 
 def transport_checked(arb, data, flags) -> tuple | str:
-    return fio.check_frame(arb, data, bool(flags & fio.F_EXTENDED), bool(flags & fio.F_REMOTE),
-                           bool(flags & fio.F_ERROR), bool(flags & fio.F_FD))
+    return frame.check_frame(arb, data, bool(flags & frame.F_EXTENDED),
+                             bool(flags & frame.F_REMOTE), bool(flags & frame.F_ERROR),
+                             bool(flags & frame.F_FD))
 
 
 raw_frames = st.lists(st.tuples(st.integers(-3, (1 << 30)), st.binary(max_size=70),
@@ -147,7 +149,7 @@ def test_fuzz_host_receive_path():
         """Every frame handed to ``_handle`` lands in exactly one of these."""
         n = taken[0]
         for io in host._io:
-            n += io.error_frames + io.echoes + io.unknown + io.rejected.get(fio.R_EXTENDED, 0)
+            n += io.error_frames + io.echoes + io.unknown + io.rejected.get(frame.R_EXTENDED, 0)
         for d in host.devices:
             n += d.stale_frames + d.duplicate_frames + d.decode_errors
             if hasattr(d, "status_frames"):
@@ -218,7 +220,7 @@ def datagram(r: random.Random, learned: list[bytes]) -> bytes:
                 d[i + 7 + j] = r.getrandbits(8)
         return bytes(d)
     fd = r.random() < 0.2
-    n = r.choice(sorted(fio.FD_LENGTHS)) if fd else r.randrange(9)
+    n = r.choice(sorted(frame.FD_LENGTHS)) if fd else r.randrange(9)
     m = can.Message(arbitration_id=r.randrange(0x800) if r.random() < 0.9 else
                     r.randrange(1 << 29), is_extended_id=r.random() < 0.1,
                     data=bytes(r.getrandbits(8) for _ in range(n)), is_fd=fd,
@@ -255,7 +257,7 @@ def _python_can_view(raw: bytes) -> tuple | None:
     except Exception:  # noqa: BLE001 - python-can refuses it
         return None
     return (m.arbitration_id, bytes(m.data),
-            fio._flags(m.is_error_frame, m.is_extended_id, m.is_remote_frame, m.is_fd))
+            frame.frame_flags(m.is_error_frame, m.is_extended_id, m.is_remote_frame, m.is_fd))
 
 
 def test_fuzz_udp_transport():
@@ -263,7 +265,7 @@ def test_fuzz_udp_transport():
     b.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
     # (a socket pair has no interface: the filter that keeps only what came in on lo
     # would drop every datagram in the kernel)
-    io = fio.UdpMulticastIO(_SocketBus(b), "239.0.0.1", 9, loopback_only=False)
+    io = UdpMulticastIO(_SocketBus(b), "239.0.0.1", 9, loopback_only=False)
     learned: list[bytes] = []
     stats = {"fed": 0, "frames": 0}
 
@@ -284,7 +286,7 @@ def test_fuzz_udp_transport():
             assert io.malformed == before
             assert transport_checked(*fr) == fr         # well-formed by the same rules
             assert fr[1].__class__ is bytes and len(fr[1]) <= 64
-            pc = _python_can_view(g) if len(g) < fio.MAX_DATAGRAM else None
+            pc = _python_can_view(g) if len(g) < MAX_DATAGRAM else None
             assert pc == fr, (g, fr, pc)                 # python-can reads the same frame
         stats["fed"] += len(grams)
         _count("udp", len(grams))
@@ -296,7 +298,7 @@ def test_fuzz_udp_transport():
         a.close()
         b.close()
     assert sum(io.rejected.values()) == io.malformed == stats["fed"] - stats["frames"]
-    assert set(io.rejected) <= set(fio.REASONS)
+    assert set(io.rejected) <= set(frame.REASONS)
     print(f"\nfuzz udp: {stats['frames']} frames taken, dropped by reason {io.rejected}")
     _report("udp")
 
@@ -322,7 +324,7 @@ def test_fuzz_device_receive_path():
     def landed() -> int:
         s = emu.stats
         return (s.frames_in + s.error_frames_in + s.feedback_ignored
-                + sum(v.get(fio.R_EXTENDED, 0) for v in s.rejected.values())
+                + sum(v.get(frame.R_EXTENDED, 0) for v in s.rejected.values())
                 + sum(sd.held is not None for sd in emu.sides))
 
     @FUZZ
@@ -361,7 +363,7 @@ def test_fuzz_device_receive_path():
                 if checked.__class__ is str:
                     continue
                 fed["sync"] += checked[0] == p.SYNC_ID and not checked[2] & (
-                    fio.F_ERROR | fio.F_EXTENDED)
+                    frame.F_ERROR | frame.F_EXTENDED)
                 queues[emu.sides[r.randrange(len(emu.sides))].name].append(checked)
                 handled += 1
             while emu.poll():
@@ -371,7 +373,7 @@ def test_fuzz_device_receive_path():
             checked = transport_checked(*fr)
             if checked.__class__ is not str:
                 fed["sync"] += checked[0] == p.SYNC_ID and not checked[2] & (
-                    fio.F_ERROR | fio.F_EXTENDED)
+                    frame.F_ERROR | frame.F_EXTENDED)
                 queues[emu.sides[0].name].append(checked)
                 handled += 1
         clock[0] += 1.0                                 # a gather timeout may step now

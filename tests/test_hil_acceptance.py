@@ -392,7 +392,9 @@ def run_scenario(work: Path) -> dict:
     """The lock-step scenario (inside a private namespace); returns what was seen."""
     from drivers.bus_config import load_bus_config
     from hil import netns
-    from hil.hil_run import RunError, _spawn, child_env, sim_config, toml_dumps
+    import tomli_w
+    from hil.hil_run_children import RunError, child_env, spawn as _spawn
+    from hil.hil_run_config import sim_config
     from hil.monitoring import LcmLogger
     from lcmtypes import channels
     if not netns.inside():
@@ -401,7 +403,7 @@ def run_scenario(work: Path) -> dict:
     url = channels.udpm_url(LCM_PORT)
     env = child_env(url)
     sim = sim_config(url, "lockstep", idle_timeout_s=30.0)
-    (work / "sim.toml").write_text(toml_dumps(sim, inline={"args"}))
+    (work / "sim.toml").write_text(tomli_w.dumps(sim))
     sim_argv = [sys.executable, "-m", "sim_target.hil_sim", "--config", str(work / "sim.toml")]
     ctl_argv = [sys.executable, "-m", "hil.controller_process", "--config",
                 str(CONFIG / "controller_process.toml"), "--clock", "lockstep", "--lcm-url", url]
@@ -472,7 +474,7 @@ def run_scenario(work: Path) -> dict:
         sniffer.start()
         sniffer.wait_more(30, 10.0, "traffic before the e-stop")
         n = len(ctl.lines)
-        r = subprocess.run([sys.executable, "-m", "hil.operator", "cmd", "--url", url, "estop"],
+        r = subprocess.run([sys.executable, "-m", "hil.operator", "cmd", "--lcm-url", url, "estop"],
                            cwd=ROOT, env=env, capture_output=True, text=True, timeout=30)
         line = wait_line(ctl, "lcm estop", n, 10.0)
         st = op.wait_state("estop", 10.0)
@@ -615,7 +617,7 @@ def _trim_kill(frames: list[dict]) -> list[dict]:
 
 
 def _console_phase(op: Operator, work: Path, env: dict, url: str) -> dict:
-    argv = [sys.executable, "-m", "hil.operator", "console", "--url", url, "--duration", "90"]
+    argv = [sys.executable, "-m", "hil.operator", "console", "--lcm-url", url, "--duration", "90"]
     kind = os.environ.get("HIL_ACCEPTANCE_TERMINAL") or ("tmux" if shutil.which("tmux") else "pty")
     term = (TmuxTerminal if kind == "tmux" else PtyTerminal)(argv, work, env)
     out: dict[str, Any] = {"terminal": kind, "steps": []}
@@ -881,22 +883,22 @@ def test_spy_decodes_every_channel_of_the_recorded_run_with_the_java_types(scena
 @pytest.mark.timeout(200)
 def test_stand_walk_10_steps_30ns_lateral_push_survives_by_ground_truth(namespace, tmp_path):
     r = _namespace_run([sys.executable, "-m", "hil.hil_run", "--clock", "lockstep", "--steps", "10",
-                        "--push-impulse", "30", "--push-direction", "left", "--push-when", "walk",
+                        "--impulse", "30", "--direction", "left", "--push-when", "walk",
                         "--quiet", "--json", "--workdir", str(tmp_path / "run"), "--plot", "",
                         "--timeout", "150"], timeout=180)
     assert r.returncode == 0, f"rc={r.returncode}\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
     res = json.loads(r.stdout.strip().splitlines()[-1])
-    print(json.dumps({k: res.get(k) for k in ("survived", "survived_truth", "fallen_at_s", "steps",
-                                               "sim_time_s", "max_delta_xi_eos_m", "wall_s")}))
+    print(json.dumps({k: res.get(k) for k in ("survived", "survived_truth", "fall_time_s", "steps_completed",
+                                               "sim_time_s", "max_delta_xi_eos_m", "wall_time_s")}))
     pushes = [ln for ln in res["sim_lines"] if "push 30 Ns left" in ln]
     assert len(pushes) == 1 and res["sim_commands"] == 1          # applied by the simulator
     t_push = float(pushes[0].split("from sim t=")[1].split()[0])
     # survived: the simulator's ground truth never reported a fall (pelvis below 60 %
     # of its height, or a body other than a foot touching the ground), observed until
     # well after the push; the controller walked all 10 steps without any fault
-    assert res["survived_truth"], f"fell at sim t={res['fallen_at_s']} (push at {t_push})"
+    assert res["survived_truth"], f"fell at sim t={res['fall_time_s']} (push at {t_push})"
     assert res["sim_time_s"] > t_push + 3.0
-    assert res["steps"] >= 10 and res["final_state"] == "exit" and res["controller"]["faults"] == 0
+    assert res["steps_completed"] == 10 and res["final_state"] == "exit" and res["controller"]["faults"] == 0
     assert res["survived"]
 
 

@@ -24,14 +24,16 @@ from drivers.factory import close_buses, open_buses
 from drivers.robot_bus import RobotBus
 from hil.control.controller import ControllerError
 from robot.types import JointMode
-from hil.controller_process import ControllerProcess, load_process_config
+from hil.controller_loop import ControllerProcess
+from hil.process_config import load_process_config
 from lcmtypes.command_channel import MessageCollector
-from hil.operator import parse_script
+from hil.operator_script import parse_script
 from hil.robot_io import CanRobotIO
 from hil.state_machine import State
 from lcmtypes import channels, codec
 from lcmtypes.messages import OperatorCommand, OperatorCommandKind as K, PushParams
-from sim_target.can_emulator import CanEmulator, DeviceFault, EmulatorConfig, FaultSpec, Window
+from sim_target.can_emulator import CanEmulator, EmulatorConfig
+from sim_target.faults import DeviceFault, FaultSpec, Window
 from sim_target.lcm_sim_bridge import BridgedPlant
 from sim_target.robot_sim import RobotSim
 

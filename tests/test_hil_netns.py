@@ -70,14 +70,15 @@ def test_cross_process_hil_lockstep_stand_walk_stop_push(tmp_path):
     checks the HIL machinery, not the walking controller's push tolerance."""
     plot = tmp_path / "fig8.png"
     r = _run([sys.executable, "-m", "hil.hil_run", "--clock", "lockstep", "--steps", "3",
-              "--push-impulse", "10", "--push-when", "stand", "--stand-s", "0.4",
+              "--impulse", "10", "--push-when", "stand", "--stand-s", "0.4",
               "--quiet", "--json", "--workdir", str(tmp_path / "run"), "--plot", str(plot),
               "--timeout", "150"], 200)
     assert r.returncode == 0, f"rc={r.returncode}\n{r.stdout[-4000:]}\n{r.stderr[-4000:]}"
     res = json.loads(r.stdout.strip().splitlines()[-1])
-    print(json.dumps({k: res[k] for k in ("survived", "steps", "wall_s", "sim_time_s", "loop")}))
+    print(json.dumps({k: res[k] for k in ("survived", "steps_completed", "wall_time_s", "sim_time_s", "loop")}))
     assert res["ok"] and res["survived"], res
-    assert res["steps"] >= 3 and res["final_state"] == "exit" and res["fault_reason"] == ""
+    assert res["steps_completed"] == 3 and res["final_state"] == "exit" and res["fault_reason"] == ""
+    assert res["controller"]["steps_completed"] >= 3          # the touchdowns, the stop's step too
     assert res["survived_truth"] and res["messages"]["truth"] > 10
     assert res["messages"]["tel"] > 100 and res["messages"]["status"] > 10
     assert res["sim_commands"] == 1                       # the push, forwarded by the controller

@@ -13,8 +13,9 @@ import pytest
 
 from robot.types import JointCommands, JointMode, Telemetry
 from lcmtypes.command_channel import MessageCollector
-from hil.operator import (ConsoleModel, Observation, Script, ScriptError, cmd_main,
-                          console_main, key_to_command, parse_script, render_lines)
+from hil.console import ConsoleLink, ConsoleModel, console_main, key_to_command, render_lines
+from hil.operator_cmd import cmd_main
+from hil.operator_script import Observation, Script, ScriptError, parse_script
 from lcmtypes import channels, codec
 from lcmtypes.hubo_lcm import operator_command_t
 from lcmtypes.messages import (CommandAck, ControllerStatus, DeviceHealth, GroundTruth,
@@ -80,7 +81,10 @@ def test_cmd_estop_needs_no_lease_and_uses_a_given_one(capsys):
     (["push", "--impulse", "500", "--direction", "left"], "--impulse: must be a finite number in (0.0, 200.0] N*s"),
     (["walk", "--step-length", "0.9"], "--step-length: must be a finite number in [-0.35, 0.35] m"),
     (["walk", "--steps", "-1"], "--steps: must be an integer in [0, 1000]"),
-    (["push", "--impulse", "10", "--direction", "left", "--duration", "0"], "--duration: must be"),
+    (["push", "--impulse", "10", "--direction", "left", "--push-duration", "0"], "--push-duration: must be"),
+    (["push", "--impulse", "10", "--direction", "left", "--duration", "0.1"],
+     "--duration was renamed --push-duration"),
+    (["--url", "memq://", "stand"], "--url was renamed --lcm-url"),
 ])
 def test_cmd_checks_arguments_before_sending(capsys, argv, words):
     lc = lcm.LCM("memq://")
@@ -136,7 +140,6 @@ def test_console_screen_shows_state_fault_cp_czmp_and_timing():
 
 
 def test_console_link_collects_status_and_acks_and_plain_mode_prints(capsys):
-    from hil.operator import ConsoleLink
     lc = lcm.LCM("memq://")
     m = ConsoleModel()
     link = ConsoleLink(lc, m, ack_timeout_s=0.05)

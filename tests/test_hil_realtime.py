@@ -18,8 +18,10 @@ import pytest
 
 from robot.config import ConfigError
 from robot.types import ImuData, JointCommands, SensorData, Wrench
-from hil.controller_process import (AbsoluteSleeper, ControllerProcess, Histogram,
-                                    effective_rx_deadline_ms, load_process_config)
+from hil.controller_loop import ControllerProcess
+from hil.loop_clock import AbsoluteSleeper
+from hil.loop_timing import Histogram
+from hil.process_config import effective_rx_deadline_ms, load_process_config
 from hil.state_machine import State
 from lcmtypes.messages import DeviceHealth
 
@@ -148,7 +150,8 @@ def test_sleeper_wakes_at_the_absolute_time():
 def test_realtime_setup_reports_each_setting_in_one_line():
     code = textwrap.dedent("""
         import json
-        from hil.controller_process import RealtimeSpec, setup_realtime
+        from hil.process_config import RealtimeSpec
+        from hil.realtime import setup_realtime
         print(json.dumps(setup_realtime(RealtimeSpec(fifo_priority=10, cpu=0, mlockall=True,
                                                      cpu_latency_us=0))))
     """)
@@ -170,13 +173,13 @@ def test_realtime_setup_reports_each_setting_in_one_line():
 def test_cpu_latency_request_writes_the_value_and_is_held_until_released(tmp_path):
     import struct
 
-    from hil.controller_process import release_cpu_latency, request_cpu_latency
+    from hil.realtime import release_cpu_latency, request_cpu_latency
     f = tmp_path / "cpu_dma_latency"
     f.write_bytes(b"")
     try:
         assert request_cpu_latency(0, str(f)) == f"cpu latency 0 us: ok ({f} held)"
         assert f.read_bytes() == struct.pack("i", 0)
-        import hil.controller_process as cp
+        import hil.realtime as cp
         fd = cp._cpu_latency_fd
         assert fd is not None
         assert request_cpu_latency(20, str(f)).endswith("held)")   # replaces the first

@@ -63,7 +63,7 @@ CHILD = textwrap.dedent("""
 
     path, url, n = sys.argv[1], sys.argv[2], int(sys.argv[3])
     rec = subprocess.Popen([sys.executable, "-m", "hil.monitoring", "log", "-o", path,
-                            "--url", url], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            "--lcm-url", url], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                            text=True, start_new_session=True)
     try:
         lc = lcm.LCM(url)
@@ -164,15 +164,23 @@ def test_log_main_fails_clearly_when_the_file_exists(tmp_path, capsys):
     f = tmp_path / "x.lcmlog"
     f.write_bytes(b"")
     assert monitoring.log_main(["-o", str(f), "--no-force",
-                               "--url", channels.udpm_url(7713)]) == 1
+                               "--lcm-url", channels.udpm_url(7713)]) == 1
     assert "exists" in capsys.readouterr().err
 
 
 def test_log_main_refuses_memq(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
-        monitoring.log_main(["-o", str(tmp_path / "m.lcmlog"), "--url", "memq://"])
+        monitoring.log_main(["-o", str(tmp_path / "m.lcmlog"), "--lcm-url", "memq://"])
     assert e.value.code == 2
-    assert "--url: 'memq://' is in-process only" in capsys.readouterr().err
+    assert "--lcm-url: 'memq://' is in-process only" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("main", [monitoring.log_main, monitoring.spy_main])
+def test_the_old_url_option_is_refused_naming_the_new_one(main, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["--url", "udpm://239.255.76.67:7799?ttl=0"])
+    assert e.value.code == 2
+    assert "--url was renamed --lcm-url" in capsys.readouterr().err
 
 
 def test_log_main_refuses_memq_from_the_environment(tmp_path, capsys, monkeypatch):
@@ -180,7 +188,7 @@ def test_log_main_refuses_memq_from_the_environment(tmp_path, capsys, monkeypatc
     with pytest.raises(SystemExit) as e:
         monitoring.log_main(["-o", str(tmp_path / "m.lcmlog")])
     assert e.value.code == 2
-    assert "--url not given, and $LCM_DEFAULT_URL: 'memq://' is in-process only" in \
+    assert "--lcm-url not given, and $LCM_DEFAULT_URL: 'memq://' is in-process only" in \
         capsys.readouterr().err
 
 
@@ -191,7 +199,7 @@ needs_jdk = pytest.mark.skipif(shutil.which("javac") is None or shutil.which("ja
 @needs_jdk
 def test_spy_command_puts_the_types_jar_on_classpath(tmp_path, capsys):
     assert monitoring.spy_main(["--print-command", "--cache-dir", str(tmp_path),
-                                "--url", "udpm://239.255.76.67:7799?ttl=0"]) == 0
+                                "--lcm-url", "udpm://239.255.76.67:7799?ttl=0"]) == 0
     out = capsys.readouterr().out.splitlines()
     cp = out[0].removeprefix("CLASSPATH=").split(os.pathsep)[0]
     assert cp.endswith(".jar") and Path(cp).is_file() and Path(cp).parent == tmp_path

@@ -20,7 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from robot.types import (JointCommands, JointMode, Telemetry)
-from hil.controller_process import ControllerProcess
+from hil.controller_loop import ControllerProcess
 from lcmtypes.command_channel import CommandClient
 from hil.operator_lease import ID_WINDOW, LeaseGate
 from hil.process_config import load_process_config

@@ -28,7 +28,8 @@ needs_ns = pytest.mark.skipif(_NS is not None, reason=f"private network namespac
 # the supervisor's helpers, prepended to each script
 PRELUDE = textwrap.dedent("""
     import ctypes, os, re, select, signal, subprocess, sys, time
-    ctypes.CDLL(None, use_errno=True).prctl(36, 1, 0, 0, 0)   # PR_SET_CHILD_SUBREAPER
+    PR_SET_CHILD_SUBREAPER = 36   # <linux/prctl.h> (the stdlib has no prctl)
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0)
 
     def read_until(proc, needle, timeout_s):
         '''Lines of proc.stdout until one contains needle (bounded).'''
@@ -109,7 +110,7 @@ def test_killed_hil_log_leaves_no_logger_and_a_complete_log(tmp_path):
         from hil.monitoring import sync_log
         path, url = {str(log)!r}, "udpm://239.255.76.67:7721?ttl=0"
         rec = subprocess.Popen([sys.executable, "-m", "hil.monitoring", "log", "-o", path,
-                                "--url", url], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                                "--lcm-url", url], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         pid = int(re.search(r"lcm-logger pid (\\d+)", read_until(rec, "lcm-logger pid", 20)).group(1))
         lc = lcm.LCM(url)
         for i in range(20):
@@ -169,8 +170,8 @@ def test_killed_hil_run_leaves_no_fake_robot_controller_or_logger(tmp_path):
     damping) and exit."""
     res = run_supervisor(f"""
         run = subprocess.Popen([sys.executable, "-m", "hil.hil_run", "--clock", "lockstep",
-                                "--steps", "2", "--push-impulse", "0", "--plot", "",
-                                "--timeout", "60", "--lcm-port", "7723",
+                                "--steps", "2", "--impulse", "0", "--plot", "",
+                                "--timeout", "60", "--lcm-url", "udpm://239.255.76.67:7723?ttl=0",
                                 "--workdir", {str(tmp_path / 'run')!r}],
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
         read_until(run, "hil controller: ready", 60)
@@ -204,8 +205,8 @@ def test_sigterm_to_hil_run_stops_its_children_and_exits_130(tmp_path):
     child is stopped and reaped by it, exit status 130."""
     res = run_supervisor(f"""
         run = subprocess.Popen([sys.executable, "-m", "hil.hil_run", "--clock", "lockstep",
-                                "--steps", "2", "--push-impulse", "0", "--plot", "",
-                                "--timeout", "60", "--lcm-port", "7724",
+                                "--steps", "2", "--impulse", "0", "--plot", "",
+                                "--timeout", "60", "--lcm-url", "udpm://239.255.76.67:7724?ttl=0",
                                 "--workdir", {str(tmp_path / 'run')!r}],
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
         # after its one-shot `hil cmd clear` (that child has no parent-death signal of
@@ -232,8 +233,8 @@ LAUNCHER = textwrap.dedent("""
     import os, signal, subprocess, sys, threading, time
     which = sys.argv[1]
     if which == "run":
-        from hil import hil_run
-        print(hil_run._spawn("x", ["sleep", "60"], dict(os.environ), False).proc.pid, flush=True)
+        from hil.hil_run_children import spawn
+        print(spawn("x", ["sleep", "60"], dict(os.environ), False).proc.pid, flush=True)
     elif which == "log":
         from hil.netns import die_with_parent
         print(subprocess.Popen(["sleep", "60"], preexec_fn=die_with_parent(signal.SIGTERM)).pid,

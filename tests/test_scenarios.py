@@ -1,10 +1,12 @@
 """Direct-mode scenarios (seeded, deterministic, lock-step MuJoCo)."""
+import dataclasses
 import json
 import subprocess
 import sys
 
 import pytest
 
+from hil.controller_config import load_controller_params
 from hil.scenarios import ScenarioOptions, run_push, run_stand, run_terrain, run_walk
 
 
@@ -98,17 +100,15 @@ def test_push_phase_is_a_fraction_of_the_real_single_support():
 
 
 def test_small_lateral_push_just_after_lift_off_survives():
-    # a shortened step with a far lateral retarget right after lift-off once flung the
-    # swing foot up and lifted the stance foot (fell at 15 Ns)
+    # a shortened step with a far lateral retarget right after lift-off must not fling
+    # the swing foot up (docs/RESULTS.md: scenario regressions)
     r = run_push("left", 15.0, phase=0.05, opts=ScenarioOptions())
     assert r.survived, r.reason
 
 
 def test_forward_push_of_30_ns_at_mid_single_support_survives():
-    # the pushed body pitches forward and the swing foot meets the ground ~5 cm before
-    # its command comes down: touchdown waited for the command (the stiff leg kept
-    # pressing the foot down), then the command jumped to the ground in one tick, and
-    # the robot was launched (fell from 25 Ns on)
+    # the swing foot meets the ground before its command comes down: touchdown must not
+    # wait for the command (docs/RESULTS.md: scenario regressions)
     r = run_push("forward", 30.0, opts=ScenarioOptions())
     assert r.extra["pushed"] and r.survived, r.reason
 
@@ -116,30 +116,29 @@ def test_forward_push_of_30_ns_at_mid_single_support_survives():
 @pytest.mark.parametrize("seed", range(5))
 def test_the_papers_terrain_experiment_survives_on_five_seeds(seed):
     """2-cm blocks, 20 steps of 0.15 m (section V, Fig. 9c) on the terrain bench's seeds
-    0-4. Over seeds 0-191 the bench measures 179/192 (see the closing note): a rate,
-    not every seed."""
+    0-4. Over many seeds the bench measures a survival rate, not every seed
+    (`bench_push.py terrain`, docs/RESULTS.md)."""
     r = run_terrain(0.02, 20, 0.15, opts=ScenarioOptions(seed=seed))
     assert r.survived, r.reason
     assert r.steps_completed >= 20 and r.extra["blocks"] > 0
 
 
 def test_forward_push_of_35_ns_survives_when_the_swing_foot_lands_early():
-    # after this push the swing foot is loaded ~5 cm before its command comes down;
-    # touchdown is taken from the measured foot height too (from the command alone,
-    # the leg kept pressing the foot into the ground and this push fell)
+    # the swing foot is loaded before its command comes down: touchdown is taken from
+    # the measured foot height too, not from the command alone
     r = run_push("forward", 35.0, phase=0.35, opts=ScenarioOptions())
     assert r.extra["pushed"] and r.survived, r.reason
 
 
 def test_inward_push_of_20_ns_survives_with_a_short_last_swing():
     # stance foot on the push side: the swing foot may not cross, so the catch is the
-    # next step; the step time adjustor may cut the remaining swing to 0.18 s
-    # (adjust.min_remaining) - with 0.22 s this push fell
+    # next step; the step time adjustor may cut the remaining swing down to
+    # adjust.min_remaining (docs/RESULTS.md: scenario regressions)
     r = run_push("right", 20.0, inward=True, opts=ScenarioOptions())
     assert r.extra["pushed"] and r.survived, r.reason
 
 
-def test_inward_push_of_20_ns_needs_the_lift_off_hold(tmp_path):
+def test_inward_push_of_20_ns_needs_the_lift_off_hold():
     # pushed to the right while standing on the right foot: the catching step (the left
     # foot may not cross) leaves the CP over the right foot, and the plan lifts that foot
     # next; double support is held until the CP has come back towards the left foot
@@ -148,44 +147,35 @@ def test_inward_push_of_20_ns_needs_the_lift_off_hold(tmp_path):
     r = run_push("right", 20.0, inward=True, opts=ScenarioOptions())
     assert r.extra["pushed"] and r.survived, r.reason
     assert r.extra["max_delta_t_s"] > 0.1          # the hold is counted in the step's delta_t
-    from robot.config import config_path
-    src = open(config_path("controller.toml")).read()
-    assert "\nliftoff_hold_max = 0.6 " in src
-    cfg = tmp_path / "controller.toml"
-    cfg.write_text(src.replace("\nliftoff_hold_max = 0.6 ", "\nliftoff_hold_max = 0.0 "))
-    r0 = run_push("right", 20.0, inward=True, opts=ScenarioOptions(config=str(cfg)))
+    p = load_controller_params()
+    assert p.liftoff_hold_max > 0.0
+    r0 = run_push("right", 20.0, inward=True,
+                  opts=ScenarioOptions(params=dataclasses.replace(p, liftoff_hold_max=0.0)))
     assert r0.extra["pushed"] and not r0.survived
 
 
 def test_forward_push_of_35_ns_at_mid_single_support_survives():
-    # the second catching step meets the ground under the pitched body 27 cm short of
-    # its retargeted point and carries the full weight at once; it counted as
-    # "travelling" (contact far from the target), the command dragged on forward for
-    # 0.1 s and the robot was launched. A swing foot that the body stands on lands.
+    # a catching step that meets the ground short of its retargeted point and carries
+    # the body's weight has landed, however far from its target
     r = run_push("forward", 35.0, opts=ScenarioOptions())
     assert r.extra["pushed"] and r.survived, r.reason
 
 
 def test_late_lateral_push_survives_by_swinging_on_after_an_early_touch():
-    # 30 Ns at F = 0.75: the swing foot touches the ground beside the stance foot while
-    # its retargeted landing point is 27 cm further out; it lifts again and travels on
-    # (a sideways way: travelling). Taking that touch as the landing fell.
+    # an early touch beside the stance foot, far from the retargeted landing point, is
+    # not the landing: the foot lifts again and travels on
     r = run_push("left", 30.0, phase=0.75, opts=ScenarioOptions())
     assert r.extra["pushed"] and r.survived, r.reason
 
 
-def test_lateral_push_of_45_ns_at_mid_single_support_survives_and_needs_the_roll_lift(tmp_path):
-    # the issue's target beyond the paper. The push rolls the body ~7 deg about the
-    # stance ankle; the swing leg turns with it and (without the swing foot's roll lift)
-    # meets the ground 9 cm short of its retargeted landing point, outside which the CP
-    # then runs away. The foot also arrives over the point before it sets down.
+def test_lateral_push_of_45_ns_at_mid_single_support_survives_and_needs_the_roll_lift():
+    # the issue's target beyond the paper: the push rolls the body about the stance
+    # ankle and the swing leg with it; the swing foot's roll lift keeps it from meeting
+    # the ground short of its retargeted landing point
     r = run_push("left", 45.0, opts=ScenarioOptions())
     assert r.extra["pushed"] and r.survived, r.reason
     assert r.extra["max_delta_xi_eos_m"][1] > 0.2            # caught by a wide step
-    from robot.config import config_path
-    src = open(config_path("controller.toml")).read()
-    assert "\nswing_roll_compensation = true " in src
-    cfg = tmp_path / "controller.toml"
-    cfg.write_text(src.replace("\nswing_roll_compensation = true ", "\nswing_roll_compensation = false "))
-    r0 = run_push("left", 45.0, opts=ScenarioOptions(config=str(cfg)))
+    p = load_controller_params()
+    assert p.swing_roll_compensation
+    r0 = run_push("left", 45.0, opts=ScenarioOptions(params=dataclasses.replace(p, swing_roll_compensation=False)))
     assert r0.extra["pushed"] and not r0.survived

@@ -1,5 +1,4 @@
 """Landing position and step time adjustors (eq. 13-19)."""
-import math
 
 import numpy as np
 import pytest
@@ -38,7 +37,7 @@ def test_eq18_keeps_xi_eos_to_first_order():
     assert abs(total @ a) / np.linalg.norm(a) < 1e-12
 
 
-LIM = AdjustorLimits()
+LIM = AdjustorLimits()          # the shipped limits (tests/test_control_params.py)
 
 
 def adj(**kw):
@@ -51,7 +50,8 @@ def solve(ad, xi, P, dP, rem=0.5, elapsed=0.1, stance=(0.0, -0.1), landing=(0.0,
 
 def test_no_projection_no_adjustment():
     assert solve(adj(), (0.0, 0.2), (0.0, -0.03), (0.0, 0.0)) is None
-    assert solve(adj(), (0.0, 0.2), (0.0, -0.03), (0.0, -0.005)) is None   # inside the deadband
+    assert solve(adj(), (0.0, 0.2), (0.0, -0.03), (0.0, -0.9 * LIM.deadband)) is None   # inside the deadband
+    assert solve(adj(), (0.0, 0.2), (0.0, -0.03), (0.0, -1.1 * LIM.deadband)) is not None
 
 
 def test_outward_push_moves_landing_out_and_never_below_min_step_time():

@@ -72,8 +72,8 @@ def steady_state_gain(w: float, dt: float, acc_noise: float, meas_noise: float,
                       disturbance_noise: float = 0.0) -> np.ndarray:
     """Steady-state Kalman gain of the LIP filter, by iterating filterpy's filter.
     With `disturbance_noise` > 0 (m/s^3 per sqrt(Hz)) the filter has the disturbance
-    state and the gain has three rows. Cached: a pure function of its arguments
-    (~30 ms to compute; the controller re-initialises on every READY -> STAND)."""
+    state and the gain has three rows. Cached: a pure function of its arguments, and
+    the controller re-initialises on every READY -> STAND."""
     return np.array(_steady_state_gain(float(w), float(dt), float(acc_noise), float(meas_noise),
                                        float(disturbance_noise)))
 
@@ -174,48 +174,24 @@ class StateEstimator:
         p = self.p
         fts = (s.ft_left, s.ft_right)
         fz = (float(fts[0].force[2]), float(fts[1].force[2]))
-        for k in (0, 1):
-            if self.contact[k]:
-                if fz[k] < p.contact_off_n:
-                    self.contact[k] = False
-            elif fz[k] > p.contact_on_n:
-                self.contact[k] = True
-                self.contact_since[k] = s.t
+        self._update_contact(fz, s.t)
         R_imu = _quat_to_rot(s.imu.quat_wxyz)
         # kinematic pelvis orientation: the reference sole flat, yaw from the IMU
-        R_ref_b = kin.foot_rot[self.ref]
         yaw = math.atan2(float(R_imu[1, 0]), float(R_imu[0, 0]))
         cy, sy = math.cos(yaw), math.sin(yaw)
         Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-        R_kin = Rz @ R_ref_b.T
-        ref_b = kin.foot_pos[self.ref]
-        pelvis = np.array(self.ref_pos) - R_kin @ ref_b
+        R_kin = Rz @ kin.foot_rot[self.ref].T
+        pelvis = np.array(self.ref_pos) - R_kin @ kin.foot_pos[self.ref]
         feet = [None, None]
         feet[self.ref] = self.ref_pos
         o = 1 - self.ref
         # the other foot relative to the reference foot, rotated by the measured pelvis
         # orientation (robust to the reference sole rolling on an edge) ...
-        fo = np.array(self.ref_pos) + R_imu @ (kin.foot_pos[o] - ref_b)
+        fo = np.array(self.ref_pos) + R_imu @ (kin.foot_pos[o] - kin.foot_pos[self.ref])
         fo_t = (float(fo[0]), float(fo[1]), float(fo[2]))
-        # ... anchored where it stands: a standing foot's world position is taken from
-        # kinematics at contact and re-taken once after `settle_s` (the sole is flat
-        # then), and held while it stands, so both support feet live in one frame
-        # with the reference foot and never drift against each other.
-        stands = self.contact[o] if standing is None else standing[o]
-        if not stands:
-            self.anchor[o] = None
-        elif self.anchor[o] is None:
-            self.anchor[o], self._anchor_settled[o] = fo_t, False
-            self._anchor_t[o] = s.t
-        elif not self._anchor_settled[o] and s.t - self._anchor_t[o] >= p.settle_s:
-            self.anchor[o], self._anchor_settled[o] = fo_t, True
-        feet[o] = self.anchor[o] if self.anchor[o] is not None else fo_t
-        # switch the reference to the most loaded settled foot (its kinematic position
-        # becomes its held world position: no jump of the anchor)
+        feet[o] = self._anchor_other(o, fo_t, self.contact[o] if standing is None else standing[o], s.t)
         com_k = pelvis + R_kin @ kin.com
-        if (self.contact[o] and fz[o] > fz[self.ref] + p.switch_margin * (fz[o] + fz[self.ref])
-                and s.t - self.contact_since[o] >= p.settle_s) \
-                or not self.contact[self.ref] and self.contact[o]:
+        if self._switch_reference(o, fz, s.t):
             # the new reference is loaded and flat: its kinematic position is the best
             # value of its anchor
             self.ref, self.ref_pos = o, fo_t
@@ -227,7 +203,66 @@ class StateEstimator:
             com_k = pelvis + R_kin @ kin.com
         feet_rot = [R_imu @ kin.foot_rot[0], R_imu @ kin.foot_rot[1]]
         # (all soles through the IMU: a reference sole resting on an edge is not flat)
-        # measured ZMP from both soles
+        zmp, zmp_z, loaded = self._measured_zmp(fts, feet, feet_rot, com_k)
+        if p.zmp_pivot:
+            # eq. 20 as printed: the kinematic COM rotated about the measured ZMP by R_gyro
+            Rg = R_imu @ R_kin.T
+            piv = np.array((zmp[0], zmp[1], zmp_z)) if loaded else com_k
+            com = piv + Rg @ (com_k - piv)
+        else:
+            # eq. 20 with the pivot at the reference sole: COM = P_ref + R_imu (COM_b - P_ref,b)
+            # (= R_gyro applied to the kinematic COM about the reference sole). Identical
+            # for a flat sole; continuous when the reference switches to a foot that is
+            # not yet flat, where the ZMP pivot jumps the estimate by tilt x lever.
+            com = np.array(self.ref_pos) + R_imu @ (kin.com - kin.foot_pos[self.ref])
+        comt = (float(com[0]), float(com[1]), float(com[2]))
+        pos, vel = self._kalman(comt, zmp if loaded else (comt[0], comt[1]))
+        w = self.w
+        cp = (pos[0] + vel[0] / w, pos[1] + vel[1] / w)
+        self.last_zmp = zmp
+        return Estimate((pos[0], pos[1], comt[2]), (vel[0], vel[1]), cp, zmp, fz,
+                        (self.contact[0], self.contact[1]), self.ref, (feet[0], feet[1]), feet_rot,
+                        R_imu, (float(com_k[0]), float(com_k[1]), float(com_k[2])))
+
+    def _update_contact(self, fz: tuple[float, float], t: float) -> None:
+        """Contact per foot from its normal force `fz` (N), with hysteresis."""
+        p = self.p
+        for k in (0, 1):
+            if self.contact[k]:
+                if fz[k] < p.contact_off_n:
+                    self.contact[k] = False
+            elif fz[k] > p.contact_on_n:
+                self.contact[k] = True
+                self.contact_since[k] = t
+
+    def _anchor_other(self, o: int, fo_t: Vec3, stands: bool, t: float) -> Vec3:
+        """The world position of the non-reference foot `o` (kinematics: `fo_t`), anchored
+        where it stands: a standing foot's position is taken from kinematics at contact and
+        re-taken once after `settle_s` (the sole is flat then), and held while it stands,
+        so both support feet live in one frame with the reference foot and never drift
+        against each other."""
+        if not stands:
+            self.anchor[o] = None
+        elif self.anchor[o] is None:
+            self.anchor[o], self._anchor_settled[o] = fo_t, False
+            self._anchor_t[o] = t
+        elif not self._anchor_settled[o] and t - self._anchor_t[o] >= self.p.settle_s:
+            self.anchor[o], self._anchor_settled[o] = fo_t, True
+        return self.anchor[o] if self.anchor[o] is not None else fo_t
+
+    def _switch_reference(self, o: int, fz: tuple[float, float], t: float) -> bool:
+        """Whether the reference switches to the other foot `o`: it is in contact, settled
+        and carries `switch_margin` of the load more, or the reference foot lost contact
+        (its kinematic position becomes its held world position: no jump of the anchor)."""
+        p = self.p
+        return bool((self.contact[o] and fz[o] > fz[self.ref] + p.switch_margin * (fz[o] + fz[self.ref])
+                     and t - self.contact_since[o] >= p.settle_s)
+                    or not self.contact[self.ref] and self.contact[o])
+
+    def _measured_zmp(self, fts, feet, feet_rot, com_k) -> tuple[tuple[float, float], float, bool]:
+        """(ZMP xy, its height, loaded) from both soles' CoPs, force-weighted; the
+        kinematic COM's xy when the soles carry less than `contact_on_n`."""
+        p = self.p
         zx = zy = ztot = 0.0
         zz = 0.0
         for k in (0, 1):
@@ -242,29 +277,16 @@ class StateEstimator:
                 zz += f * feet[k][2]
                 ztot += f
         loaded = ztot > p.contact_on_n
-        zmp_z = 0.0
         if loaded:
-            zmp = (zx / ztot, zy / ztot)
-            zmp_z = zz / ztot
-        else:
-            zmp = (float(com_k[0]), float(com_k[1]))
-        if p.zmp_pivot:
-            # eq. 20 as printed: the kinematic COM rotated about the measured ZMP by R_gyro
-            Rg = R_imu @ R_kin.T
-            piv = np.array((zmp[0], zmp[1], zmp_z)) if loaded else com_k
-            com = piv + Rg @ (com_k - piv)
-        else:
-            # eq. 20 with the pivot at the reference sole: COM = P_ref + R_imu (COM_b - P_ref,b)
-            # (= R_gyro applied to the kinematic COM about the reference sole). Identical
-            # for a flat sole; continuous when the reference switches to a foot that is
-            # not yet flat, where the ZMP pivot jumps the estimate by tilt x lever.
-            com = np.array(self.ref_pos) + R_imu @ (kin.com - kin.foot_pos[self.ref])
-        comt = (float(com[0]), float(com[1]), float(com[2]))
-        # Kalman filter on the LIP (steady-state gain)
+            return (zx / ztot, zy / ztot), zz / ztot, True
+        return (float(com_k[0]), float(com_k[1])), 0.0, False
+
+    def _kalman(self, comt: Vec3, u: tuple[float, float]) -> tuple[tuple[float, float], list[float]]:
+        """One step of the LIP Kalman filter per axis (steady-state gain), measurement the
+        eq. 20 COM `comt`, input the ZMP `u`: (filtered COM xy, COM velocity xy)."""
         if self.x is None:
             self.x = [[comt[0]] + [0.0] * (self.nx - 1), [comt[1]] + [0.0] * (self.nx - 1)]
         A, B, K, n = self._A, self._B, self._K, self.nx
-        u = zmp if loaded else (comt[0], comt[1])
         vel = [0.0, 0.0]
         for a in (0, 1):
             xs = self.x[a]
@@ -272,10 +294,4 @@ class StateEstimator:
             r_ = comt[a] - pred[0]
             self.x[a] = [pred[i] + K[i] * r_ for i in range(n)]
             vel[a] = self.x[a][1]
-        w = self.w
-        pos = (self.x[0][0], self.x[1][0])
-        cp = (pos[0] + vel[0] / w, pos[1] + vel[1] / w)
-        self.last_zmp = zmp
-        return Estimate((pos[0], pos[1], comt[2]), (vel[0], vel[1]), cp, zmp, fz,
-                        (self.contact[0], self.contact[1]), self.ref, (feet[0], feet[1]), feet_rot,
-                        R_imu, (float(com_k[0]), float(com_k[1]), float(com_k[2])))
+        return (self.x[0][0], self.x[1][0]), vel

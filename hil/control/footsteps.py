@@ -53,7 +53,7 @@ class Segment:
 @dataclass(frozen=True)
 class GaitParams:
     step_time: float = 0.7        # s, single + double support of one step
-    dsp_time: float = 0.07        # s (as config/controller.toml)
+    dsp_time: float = 0.07        # s, double support after touchdown
     start_time: float = 0.8       # s
     stop_time: float = 1.0        # s
     step_width: float = 0.2       # m

@@ -1,7 +1,13 @@
-"""Typed parameters of the control core (loaded and validated by robot.config)."""
+"""Typed parameters of the control core (loaded and validated by robot.config).
+
+Every default is the value config/controller.toml ships (tests/test_control_params.py
+compares them field by field): a `ControllerParams()` is the production controller.
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+
+from robot import MODEL_PATH
 
 from .estimator import EstimatorParams
 from .footsteps import GaitParams
@@ -15,7 +21,7 @@ class ServoGains:
     kd: float = 40.0            # N*m*s/rad
     yaw_kp: float = 1500.0
     yaw_kd: float = 15.0
-    swing_ankle_kp: float = 60.0   # N*m/rad, swing foot held flat
+    swing_ankle_kp: float = 150.0  # N*m/rad, swing foot held flat
     swing_ankle_kd: float = 3.0
     landing_ankle_kp: float = 60.0  # N*m/rad, a tilted landing sole pulled gently flat (IV-A)
     landing_ankle_kd: float = 3.0
@@ -25,17 +31,17 @@ class ServoGains:
 
 @dataclass(frozen=True)
 class ControllerParams:
-    robot_model: str
+    robot_model: str = MODEL_PATH       # MJCF file (the loader resolves the TOML's relative path)
     rate_hz: float = 500.0
     com_height: float = 0.90            # m, LIP height z_c
     dT_cpt: float = 0.10                # s, CPT time gap (eq. 5)
     dT_min: float = 0.05                # s, CPS clamp
     kf: float = 0.3                     # eq. 7 (normalised)
-    com_k_per_m: float = 45.0           # eq. 8, identified
-    com_c_per_m: float = 1.4
+    com_k_per_m: float = 46.5           # 1/s^2, eq. 8, from `hil identify com-model`
+    com_c_per_m: float = 3.5            # 1/s, eq. 8
     polygon_margin: float = 0.01        # m
     swing_height: float = 0.05          # m
-    swing_lift_time: float = 0.0        # s, vertical lift before the foot travels
+    swing_lift_time: float = 0.06       # s, vertical lift before the foot travels
     swing_arrive_lead: float = 0.04     # s, a far-retargeted swing foot is over its landing point this early
     swing_roll_compensation: bool = True  # swing foot IK target raised by its drop under body roll
     swing_roll_deadband: float = 0.03   # rad, roll below which that never acts
@@ -48,7 +54,7 @@ class ControllerParams:
     fdc_time_constant: float = 1.0      # s, leak of the height difference
     fdc_max: float = 0.03               # m
     support_height_omega: float = 12.0  # rad/s, COM height follows the support height (critically damped)
-    cps_resync_error: float = 0.05      # m, CP error that re-seeds the CPS at support changes (0 = never)
+    cps_resync_error: float = 0.08      # m, CP error that re-seeds the CPS at support changes (0 = never)
     landing_travel_m: float = 0.05      # m, a contact this far from the landing target is not touchdown
     landing_travel_load: float = 0.3    # ... unless it carries this fraction of the normal force (sagittal)
     liftoff_hold_error: float = 0.03    # m, CP farther than its reference from the next stance foot: wait
@@ -56,7 +62,7 @@ class ControllerParams:
     touchdown_blend_s: float = 0.1      # s, the landing foot's command joins its anchor smoothly (0 = at once)
     touchdown_blend_vz: float = 0.15    # m/s, mean rate of the vertical part of that blend (0 = no limit)
     landing_tilt: float = 0.05          # rad, sole tilt beyond which its CoP is kept central
-    landing_cop_range: float = 0.035    # m (as config/controller.toml)
+    landing_cop_range: float = 0.035    # m, half-range of that CoP across the contact line
     use_step_time: bool = True
     use_step_position: bool = True
     gait: GaitParams = field(default_factory=GaitParams)

@@ -17,7 +17,7 @@ projected cZMP, where does the CP end this step?" and answers with
      Delta xi_eos = xi_eos(dT') - xi_eos_plan, clamped to the foot's kinematic range
      (with the no-leg-crossing limit).
 Deviation from the paper, and why: eq. 15/19 integrate first-order increments with an
-unstated time scale; their sum drifts from eq. 13 for the large projections of a 30-45 Ns
+unstated time scale; their sum drifts from eq. 13 for the large projections of a strong
 push, while the exact solve is the quantity the increments approximate (and reduces to
 eq. 14/18 for small dP, which the tests check). The results are held while the cZMP
 is inside the polygon (dP = 0 => no further change, as the integrals), reset at step start,
@@ -67,8 +67,8 @@ class AdjustorLimits:
     max_step_length: float = 0.35     # m, |landing x - stance x|
     min_step_width: float = 0.16      # m, |landing y - stance y| (no leg crossing)
     max_step_width: float = 0.45      # m
-    deadband: float = 0.01            # m, |dP_cZMP| below which nothing changes
-    cp_error_threshold: float = 0.03  # m, |xi_m - xi_ref| below which nothing changes
+    deadband: float = 0.02            # m, |dP_cZMP| below which nothing changes
+    cp_error_threshold: float = 0.05  # m, |xi_m - xi_ref| below which nothing changes
     freeze_s: float = 0.02            # s before touchdown
     swing_speed: float = 1.0          # m/s, mean horizontal speed the swing foot can still make
     divergent_only: bool = True       # act only on a projection against the CP's divergence
@@ -124,9 +124,7 @@ class StepAdjustor:
                 # ... nor is one the adjustor already shortened lengthened by the minimum:
                 # `min_remaining` counted from every tick anew moved the touchdown of a
                 # shortened step later by a tick every tick while an outward push's CP ran
-                # away: a swing foot held clear of the ground (swing_roll.py) landed 0.12 s
-                # after it was over its landing point, and 30 Ns at the start of single
-                # support fell
+                # away (docs/RESULTS.md, "step time adjustor")
                 r_lo = min(r_lo, dT_now - dsp_time)
             r_hi = r_plan + lim.max_delay
             n2 = a[0] * a[0] + a[1] * a[1]

@@ -34,7 +34,7 @@ def foot_rectangle(center: Point, yaw: float, sole: SoleGeometry, margin: float 
 
 def convex_hull(points: list[Point]) -> list[Point]:
     """Andrew's monotone chain, counter-clockwise, no collinear points.
-    (Hand-written: scipy.spatial.ConvexHull costs ~50 us per call for 8 points.)"""
+    (Hand-written: scipy.spatial.ConvexHull costs more per call than the control tick affords.)"""
     pts = sorted(set(points))
     if len(pts) <= 2:
         return pts
@@ -101,3 +101,23 @@ class SupportPolygon:
 
     def project(self, p: Point) -> tuple[Point, Point]:
         return project(self.vertices, p)
+
+
+class PolygonCache:
+    """Support polygons by their feet ((sole centre xy, yaw) per foot): the polygon
+    changes only when the feet do (an exact key: the same result as building it every
+    tick, without the cost)."""
+
+    def __init__(self, sole: SoleGeometry, margin: float, size: int = 64):
+        self.sole, self.margin, self.size = sole, margin, size
+        self._cache: dict = {}
+
+    def get(self, feet: list[tuple[Point, float]]) -> SupportPolygon:
+        key = tuple(feet)
+        poly = self._cache.get(key)
+        if poly is None:
+            poly = SupportPolygon.from_feet(feet, self.sole, self.margin)
+            if len(self._cache) > self.size:
+                self._cache.clear()
+            self._cache[key] = poly
+        return poly

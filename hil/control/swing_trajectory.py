@@ -10,8 +10,7 @@ than `far_m` (`retargeted`, m) and the foot is still more than `far_m` away, whe
 touchdown; after the planned touchdown time it keeps descending slowly until contact. Within `freeze_s` of touchdown the plan is not changed.
 A foot retargeted that far also ends its horizontal motion `arrive_lead_s` before touchdown
 and sets down over the landing point: sweeping into it at touchdown, any early contact (a
-body rolled by the push lowers the foot) landed it short, and after a 45 Ns lateral push
-the catching step then fell.
+body rolled by the push lowers the foot) landed it short of the catching step.
 """
 from __future__ import annotations
 

@@ -26,6 +26,7 @@ import functools
 import json
 import math
 import re
+import tomllib
 import select
 import signal
 import subprocess
@@ -462,31 +463,23 @@ def _netns_reason() -> str | None:
     return _netns_available()
 
 
-def _files(tmp_path: Path, port_base: int, sim_extra: str) -> tuple[Path, Path]:
+def _files(tmp_path: Path, port_base: int, faults: dict) -> tuple[Path, Path]:
     """A copy of config/buses.toml on this test's own ports, and a sim config for
-    RobotSim in lock-step with light seeded noise (no bias, no latency)."""
-    text = (ROOT / "config" / "buses.toml").read_text()
-    ports = iter(range(port_base, port_base + 100))
-    text = re.sub(r"(?m)^port = \d+", lambda _: f"port = {next(ports)}", text)
+    RobotSim in lock-step with light seeded noise (no bias, no latency) and ``faults``."""
+    import tomli_w
+    cfg = tomllib.loads((ROOT / "config" / "buses.toml").read_text())
+    for i, bus in enumerate(cfg["bus"]):
+        bus["port"] = port_base + i
     buses = tmp_path / "buses.toml"
-    buses.write_text(text)
+    buses.write_text(tomli_w.dumps(cfg))
     sim = tmp_path / "sim.toml"
-    sim.write_text(f'buses = "{buses}"\n' + """
-[plant]
-factory = "sim_target.robot_sim:RobotSim"
-[clock]
-mode = "lockstep"
-control_rate_hz = 500.0
-[noise]
-seed = 11
-qd_rad_s = 0.002
-tau_nm = 0.05
-force_n = 0.5
-torque_nm = 0.05
-quat_rad = 0.0005
-gyro_rad_s = 0.002
-accel_m_s2 = 0.02
-""" + sim_extra)
+    sim.write_text(tomli_w.dumps({
+        "buses": str(buses),
+        "plant": {"factory": "sim_target.robot_sim:RobotSim"},
+        "clock": {"mode": "lockstep", "control_rate_hz": 500.0},
+        "noise": {"seed": 11, "qd_rad_s": 0.002, "tau_nm": 0.05, "force_n": 0.5, "torque_nm": 0.05,
+                  "quat_rad": 0.0005, "gyro_rad_s": 0.002, "accel_m_s2": 0.02},
+        "faults": faults}))
     return buses, sim
 
 
@@ -510,12 +503,8 @@ def test_cross_process_mujoco_stand_ankle_torque_imu_stale_watchdog_and_dbc_capt
     if reason:
         pytest.skip(reason)
     silence_from = 600
-    buses, sim = _files(tmp_path, 44101, f"""
-[[faults.silence]]
-device = "r_knee"
-from_step = {silence_from}
-to_step = {silence_from + 9}
-""")
+    buses, sim = _files(tmp_path, 44101, {"silence": [{"device": "r_knee", "from_step": silence_from,
+                                                        "to_step": silence_from + 9}]})
     log = tmp_path / "capture.log"
     res = _client(["acceptance", "--sim-config", str(sim), "--buses", str(buses),
                    "--capture", str(log), "--silence-from", str(silence_from)], timeout=150)
@@ -618,7 +607,7 @@ def test_cross_process_one_percent_frame_loss_is_counted_and_nothing_hangs(tmp_p
     reason = _netns_reason()
     if reason:
         pytest.skip(reason)
-    buses, sim = _files(tmp_path, 44201, "[faults]\ndrop_fraction = 0.01\n")
+    buses, sim = _files(tmp_path, 44201, {"drop_fraction": 0.01})
     ticks = 500
     t0 = time.monotonic()
     res = _client(["loss", "--sim-config", str(sim), "--buses", str(buses),

@@ -16,7 +16,7 @@ import lcm
 import numpy as np
 import pytest
 
-from robot.config import ConfigError
+from robot.config import ConfigError, read_toml
 from robot.types import ImuData, JointCommands, SensorData, Wrench
 from hil.controller_loop import ControllerProcess
 from hil.loop_clock import AbsoluteSleeper
@@ -210,48 +210,67 @@ def test_both_process_configs_load_and_differ_only_where_the_hardware_does():
     assert effective_rx_deadline_ms(rt, 20.0) == 1.0
 
 
-def _write(tmp_path, text: str) -> Path:
-    base = CONFIG.read_text()
-    p = tmp_path / "c.toml"
-    p.write_text(text(base) if callable(text) else text)
-    return p
+_DELETE = object()
+
+
+def _set(key: str, value):
+    """An edit of the parsed config: ``key`` (dotted, ``name[i]`` for a list item) set to
+    ``value``, or removed with ``_DELETE``."""
+    def edit(d: dict) -> None:
+        *path, last = key.split(".")
+        for k in path:
+            d = d[k]
+        if last.endswith("]"):
+            name, i = last[:-1].split("[")
+            d[name][int(i)] = value
+        elif value is _DELETE:
+            del d[last]
+        else:
+            d[last] = value
+    return edit
 
 
 @pytest.mark.parametrize("edit,words", [
-    (lambda b: b.replace("rate_hz = 500.0", "rate_hz = 5000.0"), "loop.rate_hz = 5000.0 is outside [50.0, 2000.0]"),
-    (lambda b: b.replace('clock = "lockstep"', 'clock = "fast"'), "loop.clock = 'fast' must be one of"),
-    (lambda b: b.replace("stale_ticks = 10", "stale_ticks = 0"), "safety.stale_ticks = 0 is outside"),
-    (lambda b: b.replace("stop_cycles = 10", "stop_cycles = 1.5"), "state_machine.stop_cycles must be an integer"),
-    (lambda b: b.replace("max_tilt_rad = 0.6", "max_tilt_rad = nan"), "safety.max_tilt_rad must be a finite number"),
-    (lambda b: b.replace("fifo_priority = 80", "fifo_priority = 120"), "realtime.fifo_priority = 120 is outside [0, 99]"),
-    (lambda b: b.replace("mlockall = true", "mlockall = 1"), "realtime.mlockall must be true or false"),
-    (lambda b: b.replace("[lcm]", "[lcm]\nspeed = 3"), "unknown field(s) lcm.speed"),
-    (lambda b: b.replace("cp_fall_factor = 1.5", ""), "missing field safety.cp_fall_factor"),
-    (lambda b: b.replace("150.0, 300.0, 300.0, 300.0, 150.0, 100.0]", "150.0]"), "torque_limit_nm must have 12 values"),
-    (lambda b: b.replace("100.0, 150.0, 300.0", "-100.0, 150.0, 300.0"), "safety.torque_limit_nm = -100.0 is outside"),
-    (lambda b: b.replace('controller = "controller.toml"', 'controller = "nope.toml"'), "not found"),
+    (_set("loop.rate_hz", 5000.0), "loop.rate_hz = 5000.0 is outside [50.0, 2000.0]"),
+    (_set("loop.clock", "fast"), "loop.clock = 'fast' must be one of"),
+    (_set("safety.stale_ticks", 0), "safety.stale_ticks = 0 is outside"),
+    (_set("state_machine.stop_cycles", 1.5), "state_machine.stop_cycles must be an integer"),
+    (_set("safety.max_tilt_rad", float("nan")), "safety.max_tilt_rad must be a finite number"),
+    (_set("realtime.fifo_priority", 120), "realtime.fifo_priority = 120 is outside [0, 99]"),
+    (_set("realtime.mlockall", 1), "realtime.mlockall must be true or false"),
+    (_set("lcm.speed", 3), "unknown field(s) lcm.speed"),
+    (_set("safety.cp_fall_factor", _DELETE), "missing field safety.cp_fall_factor"),
+    (_set("safety.torque_limit_nm", [150.0]), "torque_limit_nm must have 12 values"),
+    (_set("safety.torque_limit_nm[5]", -100.0), "safety.torque_limit_nm = -100.0 is outside"),
+    (_set("controller", "nope.toml"), "not found"),
 ])
-def test_config_errors_name_the_field_and_the_limit(tmp_path, edit, words):
-    p = _write(tmp_path, edit)
-    (tmp_path / "controller.toml").write_text((ROOT / "config" / "controller.toml").read_text()
-                                              .replace('"robot/hubo.xml"',
-                                                       f'"{ROOT / "robot" / "hubo.xml"}"'))
-    (tmp_path / "buses.toml").write_text((ROOT / "config" / "buses.toml").read_text())
+def test_config_errors_name_the_field_and_the_limit(write_toml, edit, words):
+    d = read_toml(CONFIG)
+    edit(d)
+    p = write_toml("c.toml", d)
+    controller = read_toml(ROOT / "config" / "controller.toml")
+    controller["robot_model"] = str(ROOT / "robot" / "hubo.xml")
+    write_toml("controller.toml", controller)
+    write_toml("buses.toml", read_toml(ROOT / "config" / "buses.toml"))
     with pytest.raises(ConfigError) as e:
         load_process_config(p)
     assert words in str(e.value)
 
 
-def test_core_rate_must_match_the_loop_rate(tmp_path):
-    p = _write(tmp_path, lambda b: b.replace("rate_hz = 500.0", "rate_hz = 250.0")
-               .replace('controller = "controller.toml"', f'controller = "{ROOT / "config" / "controller.toml"}"')
-               .replace('buses = "buses.toml"', f'buses = "{ROOT / "config" / "buses.toml"}"'))
+def test_core_rate_must_match_the_loop_rate(write_toml):
+    d = read_toml(CONFIG)
+    d["loop"]["rate_hz"] = 250.0
+    d["controller"] = str(ROOT / "config" / "controller.toml")
+    d["buses"] = str(ROOT / "config" / "buses.toml")
+    p = write_toml("c.toml", d)
     with pytest.raises(ConfigError, match="loop.rate_hz = 250 differs from rate_hz = 500"):
         load_process_config(p)
 
 
-def test_controller_cli_reports_config_errors_with_status_2(tmp_path):
-    p = _write(tmp_path, lambda b: b.replace("rate_hz = 500.0", "rate_hz = 5000.0"))
+def test_controller_cli_reports_config_errors_with_status_2(write_toml):
+    d = read_toml(CONFIG)
+    d["loop"]["rate_hz"] = 5000.0
+    p = write_toml("c.toml", d)
     r = subprocess.run([sys.executable, "-m", "hil.controller_process", "--config", str(p)], cwd=ROOT,
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2

@@ -487,21 +487,20 @@ def test_a_lease_that_did_not_command_the_walk_does_not_stop_it():
         assert any("released by bob" in e and "no change" in e for e in r.p.lease_events)
 
 
-def test_a_lan_reachable_config_requires_the_hmac_key(tmp_path, capsys):
-    from robot.config import ConfigError
+def test_a_lan_reachable_config_requires_the_hmac_key(tmp_path, capsys, write_toml):
+    from robot.config import ConfigError, read_toml
     from hil.controller_process import main
-    text = CONFIG.read_text().replace('controller = "controller.toml"',
-                                      f'controller = "{ROOT / "config" / "controller.toml"}"')
-    text = text.replace('buses = "buses.toml"', f'buses = "{ROOT / "config" / "buses.toml"}"')
-    lan = tmp_path / "lan.toml"
-    lan.write_text(text.replace("max_ttl = 0", "max_ttl = 1"))
+    d = read_toml(CONFIG)
+    d["controller"] = str(ROOT / "config" / "controller.toml")
+    d["buses"] = str(ROOT / "config" / "buses.toml")
+    d["lcm"]["max_ttl"] = 1
+    lan = write_toml("lan.toml", d)
     with pytest.raises(ConfigError, match="lcm.max_ttl = 1 .* lcm.hmac_key_file is required"):
         load_process_config(lan)
     short = tmp_path / "short.key"
     short.write_bytes(b"too short")
-    keyed = tmp_path / "keyed.toml"
-    keyed.write_text(text.replace("max_ttl = 0", "max_ttl = 1").replace(
-        'hmac_key_file = ""', f'hmac_key_file = "{short}"'))
+    d["lcm"]["hmac_key_file"] = str(short)
+    keyed = write_toml("keyed.toml", d)
     assert load_process_config(keyed).process.lcm.hmac_key_file == str(short)
     assert main(["--config", str(keyed)]) == 2            # read at start: refused, nothing opened
     assert "lcm.hmac_key_file" in capsys.readouterr().err

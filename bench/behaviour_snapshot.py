@@ -15,7 +15,8 @@ purpose (the CLI vocabulary).
 The direct-mode runs are deterministic: compared bit for bit. The lock-step HIL runs
 are not, on a loaded machine: a reply later than the bus's `rx_deadline_ms` is a missed
 tick for the controller, and `hil run` sends its operator commands by wall clock, so
-the tick they land on varies. Of those runs only the outcome is compared (`OUTCOME`).
+the tick they land on varies. Of those runs only the outcome is compared (`OUTCOME`),
+unless `--strict`.
 """
 from __future__ import annotations
 
@@ -61,6 +62,15 @@ def runs() -> dict[str, list[str]]:
     return r
 
 
+def _strip(v):
+    """``v`` without the wall-clock keys and paths, at every depth."""
+    if isinstance(v, dict):
+        return {k: _strip(x) for k, x in v.items() if k not in WALL_KEYS}
+    if isinstance(v, list):
+        return [_strip(x) for x in v]
+    return v
+
+
 def _one(name: str, argv: list[str]) -> tuple[str, dict]:
     # this checkout's code first, whatever checkout the interpreter was installed from
     env = dict(os.environ, PYTHONPATH=ROOT)
@@ -70,7 +80,7 @@ def _one(name: str, argv: list[str]) -> tuple[str, dict]:
         d = json.loads(p.stdout.strip().splitlines()[-1])
     except (IndexError, json.JSONDecodeError):
         d = {"error": f"rc {p.returncode}: {(p.stderr or p.stdout).strip()[-400:]}"}
-    return name, {k: v for k, v in d.items() if k not in WALL_KEYS}
+    return name, _strip(d)
 
 
 def record(out: str, jobs: int, only: str | None) -> int:
@@ -87,9 +97,9 @@ def record(out: str, jobs: int, only: str | None) -> int:
     return 1 if any("error" in d for d in res.values()) else 0
 
 
-def compare(a_path: str, b_path: str, renames: list[str]) -> int:
+def compare(a_path: str, b_path: str, renames: list[str], strict: bool = False) -> int:
     ren = dict(r.split("=", 1) for r in renames)
-    a, b = json.load(open(a_path)), json.load(open(b_path))
+    a, b = _strip(json.load(open(a_path))), _strip(json.load(open(b_path)))
     diffs = 0
     for name in sorted(set(a) | set(b)):
         if name not in a or name not in b:
@@ -98,15 +108,15 @@ def compare(a_path: str, b_path: str, renames: list[str]) -> int:
             continue
         x = {ren.get(k, k): v for k, v in a[name].items()}
         y = b[name]
-        if name.startswith(TIMING_DEPENDENT):
+        if name.startswith(TIMING_DEPENDENT) and not strict:
             x = {k: v for k, v in x.items() if k in OUTCOME}
             y = {k: v for k, v in y.items() if k in OUTCOME}
         for k in sorted(set(x) | set(y)):
             if x.get(k, "<absent>") != y.get(k, "<absent>"):
                 print(f"{name}.{k}: {x.get(k, '<absent>')!r} -> {y.get(k, '<absent>')!r}")
                 diffs += 1
-    print(f"{len(set(a) | set(b))} runs; {diffs} differences "
-          f"(runs named {', '.join(p + '*' for p in TIMING_DEPENDENT)}: outcome only)")
+    print(f"{len(set(a) | set(b))} runs; {diffs} differences"
+          + ("" if strict else f" (runs named {', '.join(p + '*' for p in TIMING_DEPENDENT)}: outcome only)"))
     return 1 if diffs else 0
 
 
@@ -121,10 +131,12 @@ def main(argv=None) -> int:
     c.add_argument("before")
     c.add_argument("after")
     c.add_argument("--rename", action="append", default=[], metavar="OLD=NEW")
+    c.add_argument("--strict", action="store_true",
+                   help="every key of every run (both files recorded on a quiet machine)")
     a = ap.parse_args(argv)
     if a.what == "record":
         return record(a.output, max(1, a.jobs), a.only)
-    return compare(a.before, a.after, a.rename)
+    return compare(a.before, a.after, a.rename, a.strict)
 
 
 if __name__ == "__main__":

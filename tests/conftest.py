@@ -31,6 +31,7 @@ HIL_MODULES = {
 SLOW_MODULES = HIL_MODULES | {
     "test_scenarios", "test_hil_realtime", "test_fuzz_frames", "test_operator_lease", "test_can_impostors",
     "test_hil_loop", "test_lcm_java", "test_lcm_monitoring", "test_cli", "test_plot", "test_hil_run_log",
+    "test_operator_auth", "test_operator_flood",
 }
 
 FIGURES: list = []

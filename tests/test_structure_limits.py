@@ -1,6 +1,6 @@
 """Sizes the structure keeps (issue 16): no module of the project over 500 lines (the
-generated LCM bindings excepted), and in the control core no function over 60 lines,
-so each concept stays readable on its own."""
+generated LCM bindings excepted; the tests and their helpers included), and in the
+control core no function over 60 lines, so each concept stays readable on its own."""
 from __future__ import annotations
 
 import ast
@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("robot", "hil", "drivers", "lcmtypes", "sim_target", "bench")
+PACKAGES = ("robot", "hil", "drivers", "lcmtypes", "sim_target", "bench", "tests")
 GENERATED = ROOT / "lcmtypes" / "hubo_lcm"     # written by python -m lcmtypes.regen
 MODULE_MAX_LINES = 500
 CORE_FUNCTION_MAX_LINES = 60
@@ -37,3 +37,4 @@ def test_core_function_size(path):
 
 def test_the_limits_see_the_tree():
     assert len(MODULES) > 50 and len(CORE) > 10
+    assert Path(__file__).resolve() in MODULES and ROOT / "tests" / "netns_harness.py" in MODULES

@@ -18,6 +18,10 @@ Example (``config/buses.toml``)::
     bitrate = 1_000_000
     motors = ["l_hip_yaw", "l_hip_roll", "l_hip_pitch"]
 
+A ``socketcan`` bus may also carry the link settings ``deploy/can-up.sh`` applies with
+``ip link`` (``hil buses --ip-commands``): ``sample_point``, ``data_sample_point`` (FD),
+``restart_ms``, ``txqueuelen``; unset, the kernel's setting is left alone.
+
 Node ids are not configured: they are the protocol's fixed node map (the DBC).
 Every error is a ``ConfigError`` (``robot.config``'s, the one class of every config
 file) naming the file, the field, the value and its limit; the limits and units of
@@ -87,6 +91,12 @@ class BusSpec:
     fd: bool = False
     data_bitrate: int | None = None  # CAN FD data phase
     receive_own_messages: bool = False  # virtual only: emulate udp echo in tests
+    # SocketCAN link settings, applied by deploy/can-up.sh (`hil buses --ip-commands`);
+    # None = leave the kernel's setting alone
+    sample_point: float | None = None       # nominal bit's sample point (ip: sample-point)
+    data_sample_point: float | None = None  # FD data phase's (ip: dsample-point)
+    restart_ms: int | None = None           # bus-off auto restart (ip: restart-ms)
+    txqueuelen: int | None = None           # netdev TX queue, frames
     motors: tuple[str, ...] = ()
     ft: tuple[str, ...] = ()
     imu: tuple[str, ...] = ()
@@ -153,8 +163,13 @@ LIMITS: dict[str, tuple] = {
     "bus.data_bitrate": (10_000, 8_000_000, "bit/s"),
     "bus.port": (1024, 65535, "(UDP port)"),
     "bus.hop_limit": (0, 0, "hops (no CAN-over-UDP frame may leave the machine)"),
+    "bus.sample_point": (0.5, 0.95, "fraction of the nominal bit time"),
+    "bus.data_sample_point": (0.5, 0.95, "fraction of the data bit time"),
+    "bus.restart_ms": (0, 60000, "ms (0 = stay bus-off until restarted by hand)"),
+    "bus.txqueuelen": (10, 100000, "frames"),
 }
 CHOICES = {"bus.interface": INTERFACES}
+SOCKETCAN_LINK = ("sample_point", "data_sample_point", "restart_ms", "txqueuelen")
 
 
 def load_bus_config(path: str | Path) -> BusConfig:
@@ -232,6 +247,12 @@ def _validated(cfg: BusConfig) -> BusConfig:
                                                                b.channel):
                 raise ConfigError(f"{src}: {w}.channel = {b.channel!r}: must be a network "
                                   "interface name like can0 or vcan0")
+        for f in SOCKETCAN_LINK:
+            if getattr(b, f) is not None and b.interface != "socketcan":
+                raise ConfigError(f"{src}: {w}.{f}: only for socketcan buses (a link "
+                                  "setting of the kernel's CAN interface)")
+        if b.data_sample_point is not None and not b.fd:
+            raise ConfigError(f"{src}: {w}.data_sample_point: only with fd = true")
         if b.receive_own_messages and b.interface != "virtual":
             raise ConfigError(f"{src}: {w}.receive_own_messages: only for virtual buses")
         if b.fd:

@@ -19,7 +19,7 @@ def bus_kwargs(spec: BusSpec) -> dict[str, Any]:
     kw: dict[str, Any] = {"interface": spec.interface, "channel": spec.channel,
                           "ignore_config": True}
     if spec.interface == "socketcan":
-        # bitrate / restart-ms / txqueuelen are set by the deploy scripts (ip link).
+        # bitrate / restart-ms / txqueuelen are set by deploy/can-up.sh (ip link, from this config).
         kw.update(fd=spec.fd, receive_own_messages=False)
     elif spec.interface == "virtual":
         kw.update(receive_own_messages=spec.receive_own_messages,

@@ -35,6 +35,9 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="multiplies direct mode's sensor noise (0 = ideal sensors, at most 10; default "
                         "0; over CAN: the fake robot's configured noise)")
     p.add_argument("--plot", metavar="FILE.png", type=out_path_arg(IMAGE_SUFFIXES))
+    p.add_argument("--log", metavar="FILE.lcmlog", type=out_path_arg(".lcmlog"),
+                   help="write the run as the HIL's LCM log (telemetry, ground truth, pushes), "
+                        "for hil plot / hil export (direct mode)")
     p.add_argument("--config", metavar="CONTROLLER.toml", type=path_arg("file"),
                    help="controller configuration")
     p.add_argument("--json", action="store_true", help="last stdout line is one JSON object")
@@ -92,17 +95,42 @@ def build_parser() -> argparse.ArgumentParser:
                            ("console", "interactive operator console"), ("spy", "lcm-spy with the project types"),
                            ("log", "record an LCM log"), ("plot", "Fig. 8 plot from an LCM log"),
                            ("netns", "run a command in a private network namespace"),
-                           ("run", "end-to-end HIL run: hil sim + hil controller over CAN and LCM")):
+                           ("run", "end-to-end HIL run: hil sim + hil controller over CAN and LCM"),
+                           ("export", "tables (CSV, Parquet) of an LCM log, units in the header"),
+                           ("buses", "each CAN bus's interface, devices and the command to record it"),
+                           ("doctor", "preflight checks of the robot PC (PASS/FAIL with the fix)")):
         pp = sub.add_parser(name, help=helptext, add_help=False)
         pp.add_argument("args", nargs=argparse.REMAINDER)
     return ap
 
 
-PASSTHROUGH = ("bus-load", "sim", "controller", "cmd", "console", "spy", "log", "plot", "netns", "run")
+PASSTHROUGH = ("bus-load", "sim", "controller", "cmd", "console", "spy", "log", "plot", "netns", "run",
+               "export", "buses", "doctor")
+# subcommands whose module may be missing from an installation: (module, its main)
+OPTIONAL = {"export": ("hil.export", "main"), "buses": ("hil.buses_cli", "main"),
+            "doctor": ("hil.doctor", "main")}
+
+
+def _optional_main(cmd: str):
+    """The main of an optional subcommand's module; None if that module is missing (an
+    import error inside the module is its own bug and propagates)."""
+    import importlib
+    module, name = OPTIONAL[cmd]
+    try:
+        return getattr(importlib.import_module(module), name)
+    except ModuleNotFoundError as e:
+        if e.name != module:
+            raise
+        return None
 
 
 def _passthrough(cmd: str, args: list[str]) -> int:
-    if cmd == "bus-load":
+    if cmd in OPTIONAL:
+        main = _optional_main(cmd)
+        if main is None:
+            print(f"hil: error: hil {cmd} is not installed in this version", file=sys.stderr)
+            return 2
+    elif cmd == "bus-load":
         from drivers.bus_load import main
     elif cmd == "sim":
         from sim_target.hil_sim import main
@@ -158,7 +186,8 @@ def _scenario_over_can(a) -> int:
     import subprocess
     from .controller_config import load_controller_params
     p = load_controller_params(a.config)
-    unsupported = [o for o, v in (("--payload-kg", a.payload_kg), ("--config", a.config), ("--step-width", getattr(a, "step_width", None)),
+    unsupported = [o for o, v in (("--payload-kg", a.payload_kg), ("--config", a.config), ("--log", a.log),
+                                   ("--step-width", getattr(a, "step_width", None)),
                                    ("--step-time", getattr(a, "step_time", None)), ("--inward", getattr(a, "inward", False)),
                                    ) if v]
     if getattr(a, "ablation", "none") != "none":
@@ -226,7 +255,7 @@ def _scenario(a) -> int:
         return _scenario_over_can(a)
     from . import scenarios as S
     opts = S.ScenarioOptions(seed=a.seed or 0, payload_kg=a.payload_kg, noise_scale=a.noise_scale or 0.0,
-                             plot=a.plot, config=a.config, ablation=getattr(a, "ablation", "none"))
+                             plot=a.plot, config=a.config, ablation=getattr(a, "ablation", "none"), log=a.log)
     if a.scenario == "stand":
         res = S.run_stand(a.duration, a.impulse, a.direction, a.push_duration, opts)
     elif a.scenario == "walk":
@@ -241,6 +270,8 @@ def _scenario(a) -> int:
           f"max CP error {res.max_cp_error_m:.3f} m, sim {res.sim_time_s:.1f} s in {res.wall_time_s:.1f} s wall")
     if a.plot:
         print(f"plot written to {a.plot}")
+    if a.log:
+        print(f"LCM log written to {a.log}")
     if a.json:
         print(json.dumps(d))
     return 0

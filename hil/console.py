@@ -102,7 +102,8 @@ def render_lines(m: ConsoleModel, now: float | None = None, width: int = 100) ->
     else:
         age = now - m.status_wall
         stale = f"   [status {age:.1f} s old]" if age > 1.0 else ""
-        out.append(f"state: {st.state.upper():9s} t={st.t:8.3f} s  tick {st.tick}{stale}")
+        mode = "   READ-ONLY (never enables)" if st.read_only else ""
+        out.append(f"state: {st.state.upper():9s} t={st.t:8.3f} s  tick {st.tick}{mode}{stale}")
         out.append(f"fault: {st.fault_reason or '-'}")
         out.append(f"last:  {st.last_transition or '-'}")
         lease = (f"held by {st.lease_operator or '?'} (lease {st.lease_id}, heartbeat "

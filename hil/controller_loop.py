@@ -21,6 +21,11 @@ are as fresh as the devices answer, and the wait is inside the tick the overrun 
 measured on. The one INIT tick that warms the core up (first calls are slow) is left
 out of the statistics and reported as ``warmup_ms``.
 
+Read-only (``read_only=True``, ``hil controller --read-only``): the state
+machine never enables (``hil.state_machine``); in READY the core still steps on
+every sample for its estimate and telemetry (eq. 20), its joint commands are
+discarded, and ``_write`` sends nothing but ``JointCommands.safe()`` in any state.
+
 SIGINT / SIGTERM (``request_shutdown``) => SHUTDOWN: ``stop_cycles`` safe ticks, then
 DAMPING until every driver reports it (bounded, also in wall time), then EXIT. An
 exception in the loop: ``stop_cycles`` safe commands, best effort (``run``).
@@ -67,7 +72,7 @@ class ControllerProcess:
                  controller: WalkingController | None = None,
                  out: Callable[[str], None] | None = None,
                  lease_clock: Callable[[], float] = time.monotonic,
-                 hmac_key: bytes | None = None, estop_lc=None):
+                 hmac_key: bytes | None = None, estop_lc=None, read_only: bool = False):
         self.cfg = cfg
         self.clock = clock or cfg.loop.clock
         if self.clock not in CLOCKS:
@@ -79,8 +84,9 @@ class ControllerProcess:
         self.lc = lc
         self._print = out or (lambda s: print(s, flush=True))
         self.ctrl = controller or WalkingController(params)
-        self.sm = StateMachine(cfg.state_machine, self.rate_hz,
-                               sim_commands=cfg.lcm.sim_commands, log=self._on_transition)
+        self.read_only = read_only = read_only or cfg.state_machine.read_only
+        self.sm = StateMachine(cfg.state_machine, self.rate_hz, sim_commands=cfg.lcm.sim_commands,
+                               read_only=read_only, log=self._on_transition)
         self.safety = SafetyMonitor(cfg.safety, params, self.ctrl.kin.q_lo, self.ctrl.kin.q_hi)
         self.timer = LoopTimer()
         self._open_lcm(hmac_key, estop_lc)
@@ -105,6 +111,8 @@ class ControllerProcess:
         self.last_cmd: JointCommands = self._safe
         self.last_sensors: SensorData | None = None
         self.ran_control = False
+        self.observed = False             # read-only: the core stepped for telemetry only
+        self.observe_errors = 0
         self.warmed_up = False
         self.warmup_ms = 0.0
         self.untimed = False              # this tick is not part of the loop statistics
@@ -199,8 +207,10 @@ class ControllerProcess:
         """The core's command and the output checks in a control state, else (and on
         any fault) the safe command."""
         sm = self.sm
-        self.ran_control = False
+        self.ran_control = self.observed = False
         if sm.output is not Output.CONTROL:
+            if self.read_only and sm.state is State.READY:
+                self._observe(s)
             return self._safe
         if sm.controller_reset:
             self.ctrl.reinitialize()           # re-initialise from this sample
@@ -225,7 +235,30 @@ class ControllerProcess:
         self.timer.compute.add((time.perf_counter_ns() - c0) * 1e-3)
         return cmd
 
+    def _observe(self, s: SensorData) -> None:
+        """Read-only READY: step the core for its estimate and telemetry; its command
+        is discarded, so its failures are reported, not faults."""
+        sm = self.sm
+        if sm.controller_reset:
+            self.ctrl.reinitialize()           # re-initialise from this sample
+            sm.controller_reset = False
+        c0 = time.perf_counter_ns()
+        try:
+            self.ctrl.step(s, sm.take_intent())
+        except Exception as e:  # noqa: BLE001 - telemetry only: report, retry from scratch
+            self.observe_errors += 1
+            if self.observe_errors == 1 or self.observe_errors % 500 == 0:
+                self._print(f"hil controller: {self._where()} read-only: the core failed on "
+                            f"this sample ({type(e).__name__}: {e}); no telemetry until it "
+                            f"succeeds ({self.observe_errors} failures)")
+            self.ctrl.reinitialize()
+        else:
+            self.observed = True
+        self.timer.compute.add((time.perf_counter_ns() - c0) * 1e-3)
+
     def _write(self, cmd: JointCommands) -> None:
+        if self.read_only:
+            cmd = self._safe               # whatever was computed: never enable
         try:
             self.robot.write(cmd)
         except ValueError as e:       # the encoder refuses NaN/inf: nothing half-sent
@@ -237,7 +270,7 @@ class ControllerProcess:
 
     def _communicate(self, s: SensorData, t: float) -> None:
         """Telemetry, status, commands (e-stops first), simulator acks, script."""
-        if self.ran_control:
+        if self.ran_control or self.observed:
             tel = self.ctrl.telemetry
             self.publisher.submit(tel, s, self.last_timing, tick=self.tick_index)
             if tel.support != self._support:
@@ -305,20 +338,24 @@ class ControllerProcess:
                                 h.lease_id if h else 0, h.operator if h else "",
                                 self.lease.age_s() if h else 0.0, self.commands_refused,
                                 self.receiver.stats.auth_failures,
-                                str(self.sm.transitions[-1]) if self.sm.transitions else "")
+                                str(self.sm.transitions[-1]) if self.sm.transitions else "",
+                                self.read_only)
 
     def publish_status(self) -> None:
         self.publisher.submit_status(self.status())
 
     def summary(self) -> dict:
-        return {"state": self.sm.state.value, "fault_reason": self.sm.fault_reason,
-                "faults": self.fault_count, "t": round(self.t, 4), "clock": self.clock,
-                "rate_hz": self.rate_hz, "steps_completed": self.ctrl.steps_completed,
-                "transitions": [str(tr) for tr in self.sm.transitions[-50:]],
-                "loop": self.timer.summary(), "telemetry": dataclasses.asdict(self.publisher.stats),
-                "commands": dataclasses.asdict(self.receiver.stats),
-                "commands_refused": self.commands_refused, "lease_events": self.lease_events,
-                "devices": self._device_summary(), "exit_code": self.exit_code}
+        out = {"state": self.sm.state.value, "fault_reason": self.sm.fault_reason,
+               "faults": self.fault_count, "t": round(self.t, 4), "clock": self.clock,
+               "rate_hz": self.rate_hz, "steps_completed": self.ctrl.steps_completed,
+               "transitions": [str(tr) for tr in self.sm.transitions[-50:]],
+               "loop": self.timer.summary(), "telemetry": dataclasses.asdict(self.publisher.stats),
+               "commands": dataclasses.asdict(self.receiver.stats),
+               "commands_refused": self.commands_refused, "lease_events": self.lease_events,
+               "devices": self._device_summary(), "exit_code": self.exit_code}
+        if self.read_only:                 # (the default summary keeps its keys)
+            out["read_only"] = {"observe_errors": self.observe_errors}
+        return out
 
     def _device_summary(self) -> list[dict]:
         """Per device: age, missed samples, decode errors, conflicts, the latched fault."""

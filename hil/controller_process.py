@@ -18,6 +18,12 @@ With ``lcm.hmac_key_file`` every command but an e-stop must carry the key's HMAC
 The LCM URL's ttl may not exceed ``lcm.max_ttl``. After the buses and the LCM
 subscriptions exist, the process's sockets are confined (``robot.multicast``).
 
+``--read-only`` (checking signs and sensors on a new robot): every device is read,
+the estimator runs, telemetry and status are published, but the motors are never
+enabled: only damping / stop commands go out, and stand, walk and push are refused
+with "read-only mode" (e-stop and clear still act). A ``--script`` that would
+enable (a stand, walk or push entry) is refused at start-up: exit 2.
+
 SIGINT / SIGTERM => SHUTDOWN (``hil.controller_loop``), then exit. Exit codes: 0 clean
 stop, 1 error (start-up or an exception in the loop: safe commands first, best
 effort), 2 bad arguments or configuration, 3 the process ended in FAULT (the state
@@ -71,6 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--telemetry-rate", type=float_arg(0.1, 2000.0, "Hz"),
                     default=None, help="override lcm.telemetry_rate_hz")
     ap.add_argument("--no-rt", action="store_true", help="skip the real-time set-up")
+    ap.add_argument("--read-only", action="store_true",
+                    help="read every device, run the estimator, publish telemetry and status; "
+                         "send only damping/stop commands, never enable")
     return ap
 
 
@@ -85,6 +94,7 @@ class Setup:
     hmac_key: bytes | None
     script: list[ScriptEntry] | None
     rx_deadline_ms: float
+    read_only: bool = False       # --read-only: never enable (hil.state_machine)
 
 
 def _overridden(cfg: ProcessConfig, a: argparse.Namespace) -> ProcessConfig:
@@ -103,6 +113,17 @@ def _overridden(cfg: ProcessConfig, a: argparse.Namespace) -> ProcessConfig:
     return dataclasses.replace(cfg, lcm=lcm_spec, loop=loop, realtime=rt)
 
 
+def check_read_only_script(script: Sequence[ScriptEntry], source: str, flag: str) -> None:
+    """Read-only mode with a script that would enable: a ScriptError naming the entry."""
+    from hil.state_machine import ENABLING_COMMANDS
+    enabling = {k.value for k in ENABLING_COMMANDS}
+    for i, e in enumerate(script):
+        if e.command in enabling:
+            raise ScriptError(f"{source}: command[{i}].command = {e.command!r}: refused in "
+                              f"read-only mode ({flag}): a read-only script may not "
+                              f"use {', '.join(sorted(enabling))}")
+
+
 def configure(a: argparse.Namespace) -> Setup:
     """Load and check everything; ConfigError / ScriptError / ValueError name the field."""
     loaded = load_process_config(a.config, clock=a.clock,
@@ -113,6 +134,10 @@ def configure(a: argparse.Namespace) -> Setup:
     hmac_key = (read_hmac_key(cfg.lcm.hmac_key_file, "lcm.hmac_key_file")
                 if cfg.lcm.hmac_key_file else None)
     script = load_script(a.script) if a.script else None
+    read_only = a.read_only or cfg.state_machine.read_only
+    if script and read_only:
+        check_read_only_script(script, str(a.script),
+                               "--read-only" if a.read_only else "state_machine.read_only")
     buses = loaded.buses
     if a.port_base is not None:
         buses = buses.with_ports(a.port_base)
@@ -121,7 +146,7 @@ def configure(a: argparse.Namespace) -> Setup:
     if cfg.loop.clock == "realtime" and cfg.realtime.enabled:
         host = dataclasses.replace(host, rx_spin_ms=cfg.realtime.rx_spin_us * 1e-3)
     buses = dataclasses.replace(buses, host=host)
-    return Setup(loaded, cfg, buses, url, hmac_key, script, deadline)
+    return Setup(loaded, cfg, buses, url, hmac_key, script, deadline, read_only)
 
 
 def say(line: str) -> None:
@@ -143,7 +168,8 @@ def _announce(proc: ControllerProcess, st: Setup, confined: int) -> None:
         f"lcm={st.url} d_inf={proc.safety.d_inf:.3f}m cp_fall={proc.safety.cp_limit:.3f}m "
         f"lease_timeout={cfg.operator.lease_timeout_s:g}s "
         f"auth={'hmac-sha256' if st.hmac_key else 'off'} multicast_all=off({confined} sockets)"
-        + (f" script={len(script)} entries" if script else ""))
+        + (f" script={len(script)} entries" if script else "")
+        + (" READ-ONLY (never enables)" if proc.read_only else ""))
     if proc.clock == "lockstep":
         say("hil controller: real-time set-up skipped (lock-step clock)")
     elif not cfg.realtime.enabled:
@@ -163,7 +189,8 @@ def _serve(st: Setup, robot, max_ticks: int) -> tuple[int, ControllerProcess | N
             print(f"hil controller: error: cannot open LCM on {st.url!r}: {e}", file=sys.stderr)
             return EXIT_ERROR, None
         proc = ControllerProcess(st.cfg, st.loaded.params, robot, lc, script=st.script, out=say,
-                                 hmac_key=st.hmac_key, estop_lc=estop_lc)
+                                 hmac_key=st.hmac_key, estop_lc=estop_lc,
+                                 read_only=st.read_only)
         # after the subscriptions and the buses exist; a ttl-0 URL: nothing may come in
         # from another interface either
         confined = confine_process_sockets(loopback_only=url_ttl(st.url) == 0)

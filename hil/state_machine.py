@@ -19,6 +19,11 @@ Only STAND, WALK and STOPPING run the control core (``output == CONTROL``); ever
 other state sends the safe state (``JointCommands.safe()``: damping, zero torque).
 STAND is reachable only from READY, READY only after the stop cycles: the motors
 are enabled (IMPEDANCE) only after ``stop_cycles`` safe ticks.
+
+Read-only (``read_only=True``, ``hil controller --read-only``): the machine never
+leaves the safe states. READY is the end of INIT (``auto_stand`` and a queued stand
+do not apply); stand, walk and push are refused with the reason ``READ_ONLY``;
+e-stop, clear (back to INIT, which is safe) and stop are decided as usual.
 """
 from __future__ import annotations
 
@@ -57,6 +62,10 @@ CONTROL_STATES = frozenset({State.STAND, State.WALK, State.STOPPING})
 MONITORED_STATES = frozenset({State.READY, State.STAND, State.WALK, State.STOPPING})
 
 
+READ_ONLY = "read-only mode"      # the reason every enabling command is refused with
+ENABLING_COMMANDS = frozenset({K.STAND, K.WALK, K.PUSH})   # refused in read-only mode
+
+
 class Output(enum.Enum):
     SAFE = "safe"          # JointCommands.safe()
     CONTROL = "control"    # WalkingController.step(sensors, intent)
@@ -71,6 +80,7 @@ class StateMachineSpec:
     #                                    session's exit), never other faults
     clear_grace_ticks: int = 25        # INIT: after a CLEAR_FAULT, wait this long for it
     auto_stand: bool = False           # READY -> STAND without a command
+    read_only: bool = False            # never enable (as hil controller --read-only)
     shutdown_timeout_s: float = 1.0    # DAMPING: wait this long for every driver to confirm
 
 
@@ -105,11 +115,12 @@ class InitAction:
 
 class StateMachine:
     def __init__(self, spec: StateMachineSpec, rate_hz: float, *,
-                 sim_commands: bool = True,
+                 sim_commands: bool = True, read_only: bool = False,
                  log: Callable[[Transition], None] | None = None):
         self.spec = spec
         self.rate_hz = rate_hz
         self.sim_commands = sim_commands
+        self.read_only = read_only
         self._log = log
         self.state = State.INIT           # (sets output / monitored, asked every tick)
         self.fault_reason = ""
@@ -167,6 +178,8 @@ class StateMachine:
         src = self.state
         if dst is src:
             return
+        if self.read_only and dst in CONTROL_STATES:   # unreachable: the commands are refused
+            raise RuntimeError(f"{READ_ONLY}: refusing {src.name} -> {dst.name} ({reason})")
         tr = Transition(self.tick, self.t, src, dst, reason)
         self.transitions.append(tr)
         self.state = dst
@@ -205,6 +218,9 @@ class StateMachine:
             self._clear_tick = self.tick
             self._go(State.INIT, f"operator clear (was: {why})")
             return Decision(True, "", clear_faults=True)
+        if self.read_only and k in ENABLING_COMMANDS:
+            return Decision(False, f"{k.value} refused: {READ_ONLY} (hil controller "
+                                   "--read-only never enables the motors)")
         if k is K.PUSH:
             if not self.sim_commands:
                 return Decision(False, "push refused: sim commands are disabled on this "
@@ -322,9 +338,11 @@ class StateMachine:
         if self._fresh_run >= sp.init_fresh_ticks:
             if self._stop_sent >= sp.stop_cycles:   # sent in the previous ticks
                 self._go(State.READY, f"all devices fresh and fault-free, "
-                                      f"{self._stop_sent} stop cycles sent")
+                                      f"{self._stop_sent} stop cycles sent"
+                         + (f" ({READ_ONLY}: stays READY, never enables)"
+                            if self.read_only else ""))
                 self._clear_tick = None
-                if self._stand_queued or sp.auto_stand:
+                if (self._stand_queued or sp.auto_stand) and not self.read_only:
                     why = "queued stand" if self._stand_queued else "auto_stand"
                     self._stand_queued = False
                     self._go(State.STAND, why)

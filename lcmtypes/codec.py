@@ -104,6 +104,7 @@ def status_to_lcm(s: ControllerStatus, *, seq: int = 0,
     m.state = str(s.state)
     m.fault_reason = str(s.fault_reason)
     m.last_transition = str(s.last_transition)
+    m.read_only = bool(s.read_only)
     m.n_devices = len(s.devices)
     m.device_names = [str(d.name) for d in s.devices]
     m.age_ticks = [int(d.age_ticks) for d in s.devices]
@@ -140,7 +141,7 @@ def status_from_lcm(m: controller_status_t) -> ControllerStatus:
     return ControllerStatus(m.state, code, m.fault_reason, devices, loop, m.t, m.tick,
                             m.telemetry_drops, m.frames_malformed, m.lease_id, m.lease_operator,
                             m.lease_age_s, m.commands_refused, m.auth_failures,
-                            m.last_transition)
+                            m.last_transition, bool(m.read_only))
 
 
 # ---------------------------------------------------------------- operator commands

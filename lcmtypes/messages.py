@@ -313,6 +313,7 @@ class ControllerStatus:
     commands_refused: int = 0
     auth_failures: int = 0
     last_transition: str = ""
+    read_only: bool = False         # hil controller --read-only: never enables
 
 
 @dataclass

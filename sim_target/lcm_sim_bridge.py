@@ -39,6 +39,8 @@ from robot.types import JointCommands, JointMode, SensorData
 from lcmtypes import channels, codec
 from lcmtypes.messages import GroundTruth, SimCommand, SimCommandKind
 
+GRAVITY = 9.81       # m/s^2, MuJoCo's default gravity (robot/hubo.xml sets none)
+
 
 class LcmSimBridge:
     def __init__(self, plant: Any, lc=None, url: str | None = None, *, gt_rate_hz: float = 20.0,
@@ -156,7 +158,13 @@ class BridgedPlant:
             self.plant.advance(duration_s)
 
     def sensors(self, t: float | None = None) -> SensorData:
-        return self.plant.sensors(t)
+        s = self.plant.sensors(t)
+        if self.on_gantry:
+            # held still, no physics: an accelerometer reads +g (specific force), not the
+            # free fall a plant that is not stepped reports
+            w, x, y, z = s.imu.quat_wxyz
+            s.imu.accel = GRAVITY * np.array([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)])
+        return s
 
     def push(self, force, duration: float) -> None:
         self.plant.push(force, duration)

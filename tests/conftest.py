@@ -25,13 +25,13 @@ ROOT = Path(__file__).resolve().parents[1]
 # modules whose tests start processes in a private network namespace
 HIL_MODULES = {
     "test_can_acceptance", "test_can_netns", "test_faults_netns", "test_hil_acceptance", "test_hil_netns",
-    "test_second_host", "test_orphans", "test_can_boundary",
+    "test_second_host", "test_orphans", "test_can_boundary", "test_doctor_netns", "test_deploy", "test_read_only_netns",
 }
 # modules whose tests run for seconds each (MuJoCo scenarios, processes, large fuzz runs)
 SLOW_MODULES = HIL_MODULES | {
     "test_scenarios", "test_hil_realtime", "test_fuzz_frames", "test_operator_lease", "test_can_impostors",
     "test_hil_loop", "test_lcm_java", "test_lcm_monitoring", "test_cli", "test_plot", "test_hil_run_log",
-    "test_operator_auth", "test_operator_flood",
+    "test_operator_auth", "test_operator_flood", "test_export", "test_read_only",
 }
 
 FIGURES: list = []

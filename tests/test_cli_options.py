@@ -34,6 +34,7 @@ CHOICE = ("abc", "")
 FILE_IN = ("", "/nonexistent/x.toml", "/")            # "/" is a directory
 FILE_OUT = ("", "/nonexistent/dir/out.lcmlog", "/")
 IMAGE_OUT = ("", "/nonexistent/dir/out.png", "/", "out.txt")
+LOG_OUT = ("", "/nonexistent/dir/out.lcmlog", "/", "out.txt")
 DIR = ("", "/etc/passwd", "/nonexistent/a/b")
 URL = ("", "bogus://x", "udpm://239.255.76.67:7667?ttl=16", "udpm://239.255.76.67:7667?ttl=abc")
 TEXT = ("", "x" * 1000, "a\x00b")
@@ -42,7 +43,7 @@ KEY = FILE_IN + ("{SHORTKEY}",)                       # a key file of 4 bytes
 NUMERIC = {NUM, INT}
 
 COMMON = [("--seed", INT), ("--payload-kg", NUM), ("--noise-scale", NUM), ("--plot", IMAGE_OUT),
-          ("--config", FILE_IN)]
+          ("--config", FILE_IN), ("--log", LOG_OUT)]
 WALK_REQ = ["--steps", "3"]
 PUSH_REQ = ["--direction", "left", "--impulse", "10"]
 TERRAIN_REQ = ["--block-height", "0.02", "--steps", "3"]
@@ -65,6 +66,7 @@ TOOLS: dict[tuple[str, ...], tuple[list[str], list[str], list[str]]] = {
     ("log",): (["log"], [], []),
     ("spy",): (["spy"], [], []),
     ("plot",): (["plot", "{LOG}"], [], []),
+    ("export",): (["export", "{LOG}"], [], ["--csv", "{DIR}"]),
     ("bus-load",): (["bus-load"], [], []),
     ("bench_core",): ([], [], []),
     ("bench_can",): ([], [], []),
@@ -121,6 +123,7 @@ ROWS: list[tuple[tuple[str, ...], str, tuple[str, ...]]] = [
     *[(("plot",), o, v) for o, v in [
         ("--output", IMAGE_OUT), ("--title", TEXT), ("--channel", TEXT), ("--t0", NUM),
         ("--t1", NUM)]],
+    (("export",), "--csv", DIR),
     *[(("bus-load",), o, v) for o, v in [
         ("--config", FILE_IN), ("--rate", NUM), ("--max-load", NUM)]],
     (("bench_core",), "--ticks", INT),
@@ -135,6 +138,7 @@ ROWS: list[tuple[tuple[str, ...], str, tuple[str, ...]]] = [
 ]
 # positional arguments: the value replaces the whole argument
 POSITIONAL = [(("plot",), "logfile", ["plot"], FILE_IN),
+              (("export",), "logfile", ["export", "--csv", "{DIR}"], FILE_IN),
               (("bench_push",), "what", [], CHOICE)]
 # checks across options (each value alone is in range)
 CROSS = [(("run",), ["run", "--steps", "5", "--push-after-steps", "7"], "--push-after-steps"),
@@ -164,6 +168,7 @@ GUARDS = {
     "log": ["hil.monitoring.LcmLogger.start", "lcm.LCM"],
     "spy": ["hil.monitoring.spy_command"],
     "plot": ["hil.plot.series_from_log"],
+    "export": ["hil.export.read_log"],
     "bus-load": [],
     "netns": ["hil.netns.exec_inside"],
     "bench_core": ["bench_core.load_controller_params"],
@@ -190,7 +195,7 @@ def files(tmp_path_factory):
     short.write_bytes(b"abcd")
     log = d / "not_a_log.lcmlog"
     log.write_bytes(b"not an LCM log")
-    return {"{SHORTKEY}": str(short), "{LOG}": str(log)}
+    return {"{SHORTKEY}": str(short), "{LOG}": str(log), "{DIR}": str(d)}
 
 
 @pytest.fixture
@@ -312,7 +317,7 @@ def test_every_option_has_rows(monkeypatch):
     for path, argv in [(("hil",), ["scenario", "stand"]), (("run",), ["run"]), (("sim",), ["sim"]),
                        (("controller",), ["controller"]), (("cmd",), ["cmd"]),
                        (("console",), ["console"]), (("log",), ["log"]), (("spy",), ["spy"]),
-                       (("plot",), ["plot"]), (("bus-load",), ["bus-load"]),
+                       (("plot",), ["plot"]), (("export",), ["export"]), (("bus-load",), ["bus-load"]),
                        *[((b,), []) for b in ("bench_core", "bench_can", "bench_hil", "bench_push")]]:
         parser = _parser_of(path[0], argv, monkeypatch)
         found |= set(_options(parser, () if path == ("hil",) else path))

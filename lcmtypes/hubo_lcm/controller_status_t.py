@@ -10,11 +10,11 @@ import struct
 class controller_status_t(object):
     """ Low-rate (about 10 Hz) health report of the controller process. """
 
-    __slots__ = ["utime", "seq", "t", "tick", "state_code", "state", "fault_reason", "last_transition", "n_devices", "device_names", "age_ticks", "missed", "error_frames", "conflicts", "frames_malformed", "lease_id", "lease_operator", "lease_age_s", "commands_refused", "auth_failures", "ticks", "compute_us_p50", "compute_us_p99", "compute_us_max", "lateness_us_p99", "lateness_us_max", "overruns", "telemetry_drops"]
+    __slots__ = ["utime", "seq", "t", "tick", "state_code", "state", "fault_reason", "last_transition", "read_only", "n_devices", "device_names", "age_ticks", "missed", "error_frames", "conflicts", "frames_malformed", "lease_id", "lease_operator", "lease_age_s", "commands_refused", "auth_failures", "ticks", "compute_us_p50", "compute_us_p99", "compute_us_max", "lateness_us_p99", "lateness_us_max", "overruns", "telemetry_drops"]
 
-    __typenames__ = ["int64_t", "int64_t", "double", "int64_t", "int8_t", "string", "string", "string", "int32_t", "string", "int32_t", "int32_t", "int32_t", "int32_t", "int64_t", "int64_t", "string", "double", "int64_t", "int64_t", "int64_t", "double", "double", "double", "double", "double", "int64_t", "int64_t"]
+    __typenames__ = ["int64_t", "int64_t", "double", "int64_t", "int8_t", "string", "string", "string", "boolean", "int32_t", "string", "int32_t", "int32_t", "int32_t", "int32_t", "int64_t", "int64_t", "string", "double", "int64_t", "int64_t", "int64_t", "double", "double", "double", "double", "double", "int64_t", "int64_t"]
 
-    __dimensions__ = [None, None, None, None, None, None, None, None, None, ["n_devices"], ["n_devices"], ["n_devices"], ["n_devices"], ["n_devices"], None, None, None, None, None, None, None, None, None, None, None, None, None, None]
+    __dimensions__ = [None, None, None, None, None, None, None, None, None, None, ["n_devices"], ["n_devices"], ["n_devices"], ["n_devices"], ["n_devices"], None, None, None, None, None, None, None, None, None, None, None, None, None, None]
 
     STATE_UNKNOWN = -1
     """
@@ -70,10 +70,17 @@ class controller_status_t(object):
         LCM Type: string
         """
 
-        self.n_devices = 0
+        self.read_only = False
         """
         the latest state change with its tick and reason (e.g. a
         lost operator lease stopping a walk)
+        LCM Type: boolean
+        """
+
+        self.n_devices = 0
+        """
+        hil controller --read-only: sensors, estimator, telemetry;
+        only damping/stop commands, never enables
         per-device freshness (motor drivers, F/T sensors, IMU, buses)
         LCM Type: int32_t
         """
@@ -175,7 +182,7 @@ class controller_status_t(object):
         buf.write(struct.pack('>I', len(__last_transition_encoded)+1))
         buf.write(__last_transition_encoded)
         buf.write(b"\0")
-        buf.write(struct.pack(">i", self.n_devices))
+        buf.write(struct.pack(">bi", self.read_only, self.n_devices))
         for i0 in range(self.n_devices):
             __device_names_encoded = self.device_names[i0].encode('utf-8')
             buf.write(struct.pack('>I', len(__device_names_encoded)+1))
@@ -212,6 +219,7 @@ class controller_status_t(object):
         self.fault_reason = buf.read(__fault_reason_len)[:-1].decode('utf-8', 'replace')
         __last_transition_len = struct.unpack('>I', buf.read(4))[0]
         self.last_transition = buf.read(__last_transition_len)[:-1].decode('utf-8', 'replace')
+        self.read_only = bool(struct.unpack('b', buf.read(1))[0])
         self.n_devices = struct.unpack(">i", buf.read(4))[0]
         self.device_names = []
         for i0 in range(self.n_devices):
@@ -230,7 +238,7 @@ class controller_status_t(object):
     @staticmethod
     def _get_hash_recursive(parents):
         if controller_status_t in parents: return 0
-        tmphash = (0x3d8d9422ef1599cf) & 0xffffffffffffffff
+        tmphash = (0x67537ed1fba96d2f) & 0xffffffffffffffff
         tmphash  = (((tmphash<<1)&0xffffffffffffffff) + (tmphash>>63)) & 0xffffffffffffffff
         return tmphash
     _packed_fingerprint = None

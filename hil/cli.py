@@ -98,17 +98,18 @@ def build_parser() -> argparse.ArgumentParser:
                            ("run", "end-to-end HIL run: hil sim + hil controller over CAN and LCM"),
                            ("export", "tables (CSV, Parquet) of an LCM log, units in the header"),
                            ("buses", "each CAN bus's interface, devices and the command to record it"),
-                           ("doctor", "preflight checks of the robot PC (PASS/FAIL with the fix)")):
+                           ("doctor", "preflight checks of the robot PC (PASS/FAIL with the fix)"),
+                           ("device", "one device at a time: list, query, clear, mode off|damping, tare")):
         pp = sub.add_parser(name, help=helptext, add_help=False)
         pp.add_argument("args", nargs=argparse.REMAINDER)
     return ap
 
 
 PASSTHROUGH = ("bus-load", "sim", "controller", "cmd", "console", "spy", "log", "plot", "netns", "run",
-               "export", "buses", "doctor")
+               "export", "buses", "doctor", "device")
 # subcommands whose module may be missing from an installation: (module, its main)
 OPTIONAL = {"export": ("hil.export", "main"), "buses": ("hil.buses_cli", "main"),
-            "doctor": ("hil.doctor", "main")}
+            "doctor": ("hil.doctor", "main"), "device": ("hil.device_cli", "main")}
 
 
 def _optional_main(cmd: str):

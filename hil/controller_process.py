@@ -29,6 +29,9 @@ stop, 1 error (start-up or an exception in the loop: safe commands first, best
 effort), 2 bad arguments or configuration, 3 the process ended in FAULT (the state
 when the shutdown began), 130 interrupted (a KeyboardInterrupt that got past the
 handler). The last stdout line is a JSON summary (with per-device health).
+
+While it runs the process holds the buses' lock (``hil.device_lock``): a second
+``hil controller`` on the same bus config exits 1 with "buses held by pid N".
 """
 from __future__ import annotations
 
@@ -217,6 +220,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"hil controller: error: {e}", file=sys.stderr)
         return EXIT_USAGE
 
+    from hil import device_lock
+    try:
+        # held for the whole life of the process (the kernel drops it at exit):
+        # hil device refuses to talk on these buses meanwhile
+        lock = device_lock.acquire(st.loaded.buses.source, a.port_base)
+    except device_lock.BusesHeld as e:
+        print(f"hil controller: error: {e}", file=sys.stderr)
+        return EXIT_ERROR
+    except OSError as e:
+        print(f"hil controller: error: cannot take the buses' lock: {e}", file=sys.stderr)
+        return EXIT_ERROR
+    try:
+        return _run_locked(st, a.max_ticks)
+    finally:
+        device_lock.release(lock)
+
+
+def _run_locked(st: Setup, max_ticks: int) -> int:
     import can
 
     from drivers.robot_bus import RobotBus
@@ -226,7 +247,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (can.CanError, OSError) as e:
         print(f"hil controller: error: {e}", file=sys.stderr)
         return EXIT_ERROR
-    rc, proc = _serve(st, CanRobotIO(bus), a.max_ticks)
+    rc, proc = _serve(st, CanRobotIO(bus), max_ticks)
     if proc is None:
         return rc
     say(json.dumps(proc.summary(), separators=(",", ":")))

@@ -95,11 +95,24 @@ def _bus_checks(loaded) -> list[Check]:
 
     from hil.doctor_checks_devices import check_devices, check_sensors, sample
     from robot.kinematics import LegKinematics
+    from hil import device_lock
+    # a second host sending SYNC on the buses of a running controller is a bus conflict
+    # (its drivers latch BUS_CONFLICT): the device checks run only on free buses
+    try:
+        lock = device_lock.acquire(loaded.buses.source)
+    except device_lock.BusesHeld as e:
+        return [fail("devices", f"not checked: {e}", "hil controller is running: stop it "
+                     "(systemctl stop hubo-hil) or read its status with hil console")]
+    except OSError as e:
+        return [fail("devices", f"not checked: cannot take the buses' lock: {e}",
+                     "check $XDG_RUNTIME_DIR (or /tmp/hubo-hil-$UID) is this user's, mode 0700")]
     try:
         samples = sample(loaded, SAMPLE_TICKS)
     except (can.CanError, OSError) as e:
         return [fail("devices", f"cannot open the buses: {e}", "deploy/can-up.sh; check the "
                      "bus config's interfaces and channels")]
+    finally:
+        device_lock.release(lock)
     safety = loaded.process.safety
     out = [check_devices(samples, safety.stale_ticks)]
     out += check_sensors(samples, LegKinematics(loaded.params.robot_model), safety)

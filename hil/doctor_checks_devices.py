@@ -224,7 +224,7 @@ def check_joints(q, q_lo, q_hi, margin: float, silent: frozenset = frozenset()) 
             out.append(f"{j} left - right {q[il] - q[ir]:.2f} beyond +-{SYMMETRY_MAX_RAD}")
     if out:
         return fail("joints", "; ".join(out), "put the robot in its standing pose on the gantry; "
-                    "a joint far off: check its sign and zero offset (hil device zero NAME)")
+                    "a joint far off: check its sign and zero offset in the configuration (the protocol has no zero frame)")
     skipped = f" (not checked: {', '.join(sorted(silent & set(JOINT_NAMES)))}: no reply)" \
         if silent & set(JOINT_NAMES) else ""
     return ok("joints", "within the model's ranges, standing pose" + skipped)

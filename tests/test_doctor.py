@@ -344,3 +344,21 @@ def test_an_invalid_config_is_a_failed_config_check_and_exit_2(tmp_path, capsys)
     report = json.loads(out[-1])
     assert report["ok"] is False and [c["name"] for c in report["checks"]] == ["config"]
     assert "loop.rate_hz" in report["checks"][0]["detail"] and out[0].startswith("FAIL config:")
+
+
+def test_the_device_checks_never_send_on_the_buses_of_a_running_controller(monkeypatch, tmp_path):
+    # a running controller holds the buses' lock; the doctor must not SYNC beside it
+    from hil import device_lock
+    from hil.process_config import load_process_config
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path))
+    tmp_path.chmod(0o700)
+    loaded = load_process_config(Path(__file__).resolve().parents[1] / "config" / "controller_process.toml")
+    sent: list = []
+    monkeypatch.setattr("hil.doctor_checks_devices.sample", lambda *a, **k: sent.append(a))
+    fd = device_lock.acquire(loaded.buses.source)
+    try:
+        (check,) = doctor._bus_checks(loaded)
+    finally:
+        device_lock.release(fd)
+    assert sent == [] and not check.ok and check.name == "devices"
+    assert f"buses held by pid {__import__('os').getpid()}" in check.detail and "hil console" in check.fix

@@ -435,6 +435,12 @@ class RobotBus:
         beyond the retry (module docstring; ``drivers.health.mode_mismatch``)."""
         return mode_mismatch(self.motors, self.tick_count, self.cfg.host.mode_retry_ticks)
 
+    def request_mode(self, joint: str, mode: int) -> None:
+        """One MOTOR_MODE request (a ``JointMode`` value) to ``joint``'s driver alone, with
+        this SYNC's counter (a maintenance tool's; ``write`` requests every motor's mode)."""
+        m, io = next((m, io) for m, io in self._motor_io if m.joint == joint)
+        self.send_frame(io, m.mode_id, m.mode_request(mode, self.counter))
+
     def tare(self, sides: tuple[str, ...] | None = None) -> None:
         """Tare the F/T sensors (default both)."""
         for side, (ft, io) in self.ft.items():

@@ -41,7 +41,7 @@ from robot.options import ArgParser, int_arg, path_arg
 PROG = "hil device"
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "config" / "controller_process.toml"
 QUERY_TICKS = 20           # SYNC periods of a query: the sensors' latency and a few fresh replies
-MODES = {"off": 0, "damping": 1}
+MODES = {"off": 0, "damping": 1}              # JointMode values
 REFUSED_MODES = ("impedance",)
 
 
@@ -211,9 +211,7 @@ def _request(bus, a: argparse.Namespace, dev) -> None:
     elif a.cmd == "tare":
         bus.tare((dev.side,))
     else:
-        # RobotBus has no one-motor mode request (write() addresses every motor)
-        io = next(io for m, io in bus._motor_io if m is dev)
-        bus.send_frame(io, dev.mode_id, dev.mode_request(MODES[a.mode], bus.counter))
+        bus.request_mode(dev.joint, MODES[a.mode])
 
 
 def converse(bus, a: argparse.Namespace, rate_hz: float, paced: bool) -> tuple[dict, dict | None]:

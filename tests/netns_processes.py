@@ -37,14 +37,12 @@ def namespace_problem() -> str | None:
     return netns.unavailable_reason()
 
 
-def run_driver(module: str, scenario: str, work: Path, timeout_s: float) -> dict:
-    """Run ``python -m module scenario work`` in a fresh private namespace; its
-    last stdout line (JSON) as a dict. Killed with its process group on timeout."""
+def namespace_run(argv: list[str], timeout_s: float) -> subprocess.CompletedProcess:
+    """``argv`` in a fresh private namespace with this checkout first on the path; the
+    test fails (the process group killed) if it does not finish within ``timeout_s``."""
     import pytest
 
     from hil import netns
-    work.mkdir(parents=True, exist_ok=True)
-    argv = [sys.executable, "-m", module, scenario, str(work)]
     proc = subprocess.Popen(netns.wrap(argv), cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True,
                             env=dict(os.environ, PYTHONPATH=str(ROOT)))
@@ -53,14 +51,24 @@ def run_driver(module: str, scenario: str, work: Path, timeout_s: float) -> dict
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGKILL)
         out, err = proc.communicate()
-        pytest.fail(f"{module} {scenario} did not finish within {timeout_s:g} s\n"
+        pytest.fail(f"{' '.join(map(str, argv[:5]))} did not finish within {timeout_s:g} s\n"
                     f"{out[-3000:]}\n{err[-3000:]}")
-    lines = out.strip().splitlines()
+    return subprocess.CompletedProcess(argv, proc.returncode, out, err)
+
+
+def run_driver(module: str, scenario: str, work: Path, timeout_s: float) -> dict:
+    """Run ``python -m module scenario work`` in a fresh private namespace; its
+    last stdout line (JSON) as a dict."""
+    import pytest
+
+    work.mkdir(parents=True, exist_ok=True)
+    r = namespace_run([sys.executable, "-m", module, scenario, str(work)], timeout_s)
+    lines = r.stdout.strip().splitlines()
     try:
         res = json.loads(lines[-1])
     except (IndexError, ValueError):
-        pytest.fail(f"{module} {scenario}: rc={proc.returncode}, no JSON result\n"
-                    f"{out[-3000:]}\n{err[-3000:]}")
+        pytest.fail(f"{module} {scenario}: rc={r.returncode}, no JSON result\n"
+                    f"{r.stdout[-3000:]}\n{r.stderr[-3000:]}")
     (work / "result.json").write_text(json.dumps(res, indent=1, default=str))
     return res
 

@@ -38,9 +38,7 @@ terminals in ``tests/hil_acceptance_terminals.py``.
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -49,6 +47,7 @@ from typing import Any
 import pytest
 
 from tests.hil_acceptance_scenario import DAMPING, SAFE_CMD
+from tests.netns_processes import namespace_run
 
 ROOT = Path(__file__).resolve().parents[1]
 PERIOD_S = 0.002                      # 500 Hz (config/controller_process.toml)
@@ -56,20 +55,6 @@ STALE_TICKS = 10                      # safety.stale_ticks of the same file
 
 
 # ====================================================================== pytest side
-def _namespace_run(argv: list[str], timeout: float) -> subprocess.CompletedProcess:
-    from hil import netns
-    proc = subprocess.Popen(netns.wrap(argv), cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            env=dict(os.environ, PYTHONPATH=str(ROOT)))
-    try:
-        out, err = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        out, err = proc.communicate()
-        pytest.fail(f"{argv[:4]} timed out after {timeout} s\n{out[-3000:]}\n{err[-3000:]}")
-    return subprocess.CompletedProcess(argv, proc.returncode, out, err)
-
-
 @pytest.fixture(scope="module")
 def namespace():
     from hil import netns
@@ -81,8 +66,8 @@ def namespace():
 @pytest.fixture(scope="module")
 def scenario(namespace, tmp_path_factory):
     work = tmp_path_factory.mktemp("hil_acceptance")
-    r = _namespace_run([sys.executable, "-m", "tests.hil_acceptance_scenario", "scenario", str(work)],
-                       timeout=150)
+    r = namespace_run([sys.executable, "-m", "tests.hil_acceptance_scenario", "scenario", str(work)],
+                      timeout_s=150)
     assert r.returncode == 0, f"rc={r.returncode}\n{r.stdout[-4000:]}\n{r.stderr[-4000:]}"
     res = json.loads(r.stdout.strip().splitlines()[-1])
     res["work"] = str(work)
@@ -270,10 +255,10 @@ def test_spy_decodes_every_channel_of_the_recorded_run_with_the_java_types(scena
 
 @pytest.mark.timeout(200)
 def test_stand_walk_10_steps_30ns_lateral_push_survives_by_ground_truth(namespace, tmp_path):
-    r = _namespace_run([sys.executable, "-m", "hil.hil_run", "--clock", "lockstep", "--steps", "10",
-                        "--impulse", "30", "--direction", "left", "--push-when", "walk",
-                        "--quiet", "--json", "--workdir", str(tmp_path / "run"), "--plot", "",
-                        "--timeout", "150"], timeout=180)
+    r = namespace_run([sys.executable, "-m", "hil.hil_run", "--clock", "lockstep", "--steps", "10",
+                       "--impulse", "30", "--direction", "left", "--push-when", "walk",
+                       "--quiet", "--json", "--workdir", str(tmp_path / "run"), "--plot", "",
+                       "--timeout", "150"], timeout_s=180)
     assert r.returncode == 0, f"rc={r.returncode}\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
     res = json.loads(r.stdout.strip().splitlines()[-1])
     print(json.dumps({k: res.get(k) for k in ("survived", "survived_truth", "fall_time_s", "steps_completed",

@@ -146,7 +146,8 @@ def write_configs(rate: float, work: Path, url: str) -> tuple[Path, Path]:
 
 
 # ====================================================================== one run
-def run_once(rate: float, duration: float, work: Path, log: Path | None, quiet: bool) -> dict:
+def run_once(rate: float, duration: float, work: Path, log: Path | None, quiet: bool,
+             tick_cost: bool = False) -> dict:
     """Both processes in real time at ``rate`` Hz for ``duration`` s of controller time."""
     import lcm
 
@@ -159,7 +160,7 @@ def run_once(rate: float, duration: float, work: Path, log: Path | None, quiet: 
                PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p))
     ctl_argv = [sys.executable, "-m", "hil.controller_process", "--config", str(proc_cfg),
                 "--clock", "realtime", "--lcm-url", url, "--script", str(work / "script.toml"),
-                "--duration", str(duration)]
+                "--duration", str(duration)] + (["--tick-cost"] if tick_cost else [])
     sim_argv = [sys.executable, "-m", "sim_target.hil_sim", "--config", str(sim_cfg)]
     children = []
     logger = None
@@ -243,6 +244,8 @@ def run_once(rate: float, duration: float, work: Path, log: Path | None, quiet: 
         "sim_prepared_replies_pct": round(100.0 * stats.get("prepared_replies", 0) / steps, 1),
         "sim_physics_skipped_s": round(stats.get("physics_skipped_s", 0.0), 3),
         "wall_s": round(time.monotonic() - t0, 1)})
+    if "tick_cost" in summ:
+        out["tick_cost"] = summ["tick_cost"]
     out["sustained"] = bool(out["overrun_pct"] <= MAX_OVERRUN_PCT and out["faults"] == 0
                             and out["walked"])
     return out
@@ -331,6 +334,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="only decode this log as lcm-spy would (no run)")
     ap.add_argument("--cache-dir", type=dir_arg(), default=None,
                     help="types jar cache (default ~/.cache)")
+    ap.add_argument("--tick-cost", action="store_true",
+                    help="the 500 Hz run with hil controller --tick-cost: the table of the "
+                         "tick's parts (hil.tick_cost)")
     ap.add_argument("--json", action="store_true")
     return ap
 
@@ -372,12 +378,15 @@ def main(argv: list[str] | None = None) -> int:
             print(f"    (real-time set-up of the probe: {'; '.join(floors[0]['setup'])})", flush=True)
     log = work / "run500.lcmlog"
     try:
-        main_run = run_once(500.0, a.duration, work / "rate500", log, False)
+        main_run = run_once(500.0, a.duration, work / "rate500", log, False, a.tick_cost)
     except Exception as e:  # noqa: BLE001
         print(f"bench_hil: error: the 500 Hz run failed: {type(e).__name__}: {e} "
               f"(outputs in {work / 'rate500'})", file=sys.stderr)
         return 1
     print("\n".join(describe(main_run)), flush=True)
+    if "tick_cost" in main_run:
+        from hil.tick_cost import format_table
+        print(format_table(main_run["tick_cost"]), flush=True)
     print(f"    real-time set-up: controller: {main_run['controller_rt']}; fake robot: "
           f"{main_run['sim_sched'] or 'default'}", flush=True)
     floor2 = next((f for f in floors if f["period_us"] == 2000.0), None)

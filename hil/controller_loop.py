@@ -119,6 +119,7 @@ class ControllerProcess:
         self.exit_code = 0
         self.fault_count = 0
         self.state_at_shutdown: State | None = None
+        self.tick_cost = None             # hil.tick_cost.TickCost when attached (--tick-cost)
 
     def _open_lcm(self, hmac_key: bytes | None, estop_lc) -> None:
         """The telemetry publisher (its own thread) and the command receivers."""
@@ -225,7 +226,7 @@ class ControllerProcess:
         except Exception as e:  # noqa: BLE001 - IK / numerics: fail safe, keep running
             sm.fault(f"controller exception: {type(e).__name__}: {e}")
         else:
-            why = self.safety.check_output(s, c, self.ctrl.telemetry)
+            why = self.safety.check_output(s, c, self.ctrl.fall_state)
             if why:
                 sm.fault(why)
             else:
@@ -271,10 +272,10 @@ class ControllerProcess:
     def _communicate(self, s: SensorData, t: float) -> None:
         """Telemetry, status, commands (e-stops first), simulator acks, script."""
         if self.ran_control or self.observed:
-            tel = self.ctrl.telemetry
-            self.publisher.submit(tel, s, self.last_timing, tick=self.tick_index)
-            if tel.support != self._support:
-                self._support, self._support_since = tel.support, t
+            self._publish_telemetry(s)
+            support = self.ctrl.support
+            if support != self._support:
+                self._support, self._support_since = support, t
         if self.tick_index % self._status_every == 0:
             self.publish_status()
         if self.estop_receiver is not None:
@@ -289,6 +290,15 @@ class ControllerProcess:
             self._run_script()
         if self.cfg.loop.duration_s and t >= self.cfg.loop.duration_s:
             self.request_shutdown(f"duration {self.cfg.loop.duration_s:g} s reached")
+
+    def _publish_telemetry(self, s: SensorData) -> None:
+        """This tick's telemetry to the publisher thread; built only for the ticks the
+        decimation publishes (building it copies every vector of the tick)."""
+        pub = self.publisher
+        if pub.due():
+            pub.submit(self.ctrl.telemetry, s, self.last_timing, tick=self.tick_index)
+        else:
+            pub.skip()
 
     def _warm_up(self, s: SensorData) -> None:
         """First calls of the core are slow (lazy imports, caches): run it on an INIT
@@ -317,8 +327,7 @@ class ControllerProcess:
         return self.commands.lease_events
 
     def _run_script(self) -> None:
-        tel = self.ctrl.telemetry
-        o = Observation(self.t, self.sm.state.value, self.ctrl.steps_completed, tel.support,
+        o = Observation(self.t, self.sm.state.value, self.ctrl.steps_completed, self.ctrl.support,
                         self._support_since, self.sm.entered_t)
         for e in self.script.poll(o):
             if e.command == "shutdown":

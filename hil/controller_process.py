@@ -83,6 +83,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--read-only", action="store_true",
                     help="read every device, run the estimator, publish telemetry and status; "
                          "send only damping/stop commands, never enable")
+    ap.add_argument("--tick-cost", action="store_true",
+                    help="time every part of the tick (hil.tick_cost: two clock reads per "
+                         "timed call) and add the table to the JSON summary as tick_cost")
     return ap
 
 
@@ -98,6 +101,7 @@ class Setup:
     script: list[ScriptEntry] | None
     rx_deadline_ms: float
     read_only: bool = False       # --read-only: never enable (hil.state_machine)
+    tick_cost: bool = False       # --tick-cost: the cost model of the tick (hil.tick_cost)
 
 
 def _overridden(cfg: ProcessConfig, a: argparse.Namespace) -> ProcessConfig:
@@ -149,7 +153,7 @@ def configure(a: argparse.Namespace) -> Setup:
     if cfg.loop.clock == "realtime" and cfg.realtime.enabled:
         host = dataclasses.replace(host, rx_spin_ms=cfg.realtime.rx_spin_us * 1e-3)
     buses = dataclasses.replace(buses, host=host)
-    return Setup(loaded, cfg, buses, url, hmac_key, script, deadline, read_only)
+    return Setup(loaded, cfg, buses, url, hmac_key, script, deadline, read_only, a.tick_cost)
 
 
 def say(line: str) -> None:
@@ -198,6 +202,9 @@ def _serve(st: Setup, robot, max_ticks: int) -> tuple[int, ControllerProcess | N
         # from another interface either
         confined = confine_process_sockets(loopback_only=url_ttl(st.url) == 0)
         _announce(proc, st, confined)
+        if st.tick_cost:
+            from hil.tick_cost import TickCost
+            proc.tick_cost = TickCost(proc.dt).attach(proc)
 
         def on_signal(signum, frame):
             proc.request_shutdown(f"signal {signal.Signals(signum).name}")
@@ -250,7 +257,14 @@ def _run_locked(st: Setup, max_ticks: int) -> int:
     rc, proc = _serve(st, CanRobotIO(bus), max_ticks)
     if proc is None:
         return rc
-    say(json.dumps(proc.summary(), separators=(",", ":")))
+    summary = proc.summary()
+    cost = getattr(proc, "tick_cost", None)
+    if cost is not None:
+        from hil.tick_cost import format_table
+        cost.finish()
+        summary["tick_cost"] = cost.summary()
+        say(format_table(summary["tick_cost"]))
+    say(json.dumps(summary, separators=(",", ":")))
     return rc
 
 

@@ -103,6 +103,16 @@ class TelemetryPublisher:
         return cls(decimation=cls.decimation_for(control_hz, publish_hz), **kw)
 
     # ---------------------------------------------------------- hot path
+    def due(self) -> bool:
+        """Whether the next ``submit`` is queued (not decimated away): a caller can skip
+        building the telemetry of the other ticks and call ``skip`` instead."""
+        return self._ticks % self.decimation == 0
+
+    def skip(self) -> None:
+        """A tick not offered (``due()`` was False): counted as a decimated ``submit``."""
+        self._ticks += 1
+        self.stats.submitted += 1
+
     def submit(self, tel: Telemetry, sensors: SensorData | None = None,
                timing: LoopTiming | None = None, tick: int | None = None) -> bool:
         """Offer this tick's telemetry; True if it was queued for publication."""

@@ -171,6 +171,8 @@ class SafetyMonitor:
 
     # ----------------------------------------------------------------- outputs
     def check_output(self, s: SensorData, cmd: JointCommands, tel: Telemetry) -> str | None:
+        """``tel``: the telemetry, or anything with its ``cp``, ``foot_l`` and ``foot_r``
+        (``WalkingController.fall_state``: the same values without building it)."""
         self.checks += 1
         tau_ff = cmd.tau_ff
         if not np.isfinite(np.concatenate((cmd.q_des, cmd.qd_des, cmd.kp, cmd.kd,

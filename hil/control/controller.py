@@ -52,7 +52,7 @@ from .support_height import SupportHeightFilter, support_height
 from .support_polygon import PolygonCache
 from .swing_roll import RollFilter, ramped_swing_lift
 from .swing_trajectory import SwingTrajectory
-from .tick import Tick, fill_telemetry
+from .tick import FallState, Tick, fill_telemetry
 from .touchdown import TouchdownBlend, lands_on_contact, late_touchdown
 from .zmp_controller import ZmpController
 from .zmp_distributor import distribute, distribution_ratio
@@ -114,6 +114,7 @@ class WalkingController:
         self._polygons = PolygonCache(p.sole, p.polygon_margin)
         self._telemetry = Telemetry()
         self._last: Tick | None = None          # the tick whose telemetry is not yet built
+        self._tick: Tick | None = None          # the last tick (``fall_state``, ``support``)
 
     # ----------------------------------------------------------------------------------
     def reset(self, s: SensorData) -> None:
@@ -174,6 +175,19 @@ class WalkingController:
             fill_telemetry(self._telemetry, self._last)
             self._last = None
         return self._telemetry
+
+    @property
+    def fall_state(self) -> FallState:
+        """The last tick's CP and sole centres (what the output check's fall test reads),
+        without building the telemetry (that copies every vector: the process builds it
+        only for the ticks it publishes)."""
+        est = self._tick.est
+        return FallState(est.cp, est.feet[0], est.feet[1])
+
+    @property
+    def support(self) -> int:
+        """The last tick's support (telemetry's ``support``), without the telemetry."""
+        return self._telemetry.support if self._tick is None else self._tick.support
 
     @property
     def walking(self) -> bool:
@@ -270,7 +284,7 @@ class WalkingController:
         tick.phase, tick.delta_xi, tick.delta_t, tick.xi_eos = seg.phase, seg.delta_xi, seg.delta_t, seg.xi_eos
         tick.foot_cmd = (self.feet.cmd[0], self.feet.cmd[1])
         tick.steps_completed = self.steps_completed
-        self._last = tick
+        self._last = self._tick = tick
 
     # -- step bookkeeping --------------------------------------------------------------
     def _handle_intent(self, t: float, intent: OperatorIntent, est: Estimate) -> None:

@@ -3,6 +3,7 @@ phases of `WalkingController.step` hand on), and the telemetry built from them."
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -13,6 +14,15 @@ from .estimator import Estimate
 from .footsteps import Segment
 
 Point = tuple[float, float]
+
+
+class FallState(NamedTuple):
+    """What the process's fall check reads of a tick (the telemetry's ``cp``, ``foot_l``,
+    ``foot_r``, same values): m, world frame."""
+
+    cp: Point
+    foot_l: tuple[float, float, float]
+    foot_r: tuple[float, float, float]
 
 
 @dataclass(slots=True)

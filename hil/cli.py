@@ -99,17 +99,20 @@ def build_parser() -> argparse.ArgumentParser:
                            ("export", "tables (CSV, Parquet) of an LCM log, units in the header"),
                            ("buses", "each CAN bus's interface, devices and the command to record it"),
                            ("doctor", "preflight checks of the robot PC (PASS/FAIL with the fix)"),
-                           ("device", "one device at a time: list, query, clear, mode off|damping, tare")):
+                           ("device", "one device at a time: list, query, clear, mode off|damping, tare"),
+                           ("check-signs", "confirm joint signs, F/T axes and the IMU frame on the "
+                            "gantry (moved by hand)")):
         pp = sub.add_parser(name, help=helptext, add_help=False)
         pp.add_argument("args", nargs=argparse.REMAINDER)
     return ap
 
 
 PASSTHROUGH = ("bus-load", "sim", "controller", "cmd", "console", "spy", "log", "plot", "netns", "run",
-               "export", "buses", "doctor", "device")
+               "export", "buses", "doctor", "device", "check-signs")
 # subcommands whose module may be missing from an installation: (module, its main)
 OPTIONAL = {"export": ("hil.export", "main"), "buses": ("hil.buses_cli", "main"),
-            "doctor": ("hil.doctor", "main"), "device": ("hil.device_cli", "main")}
+            "doctor": ("hil.doctor", "main"), "device": ("hil.device_cli", "main"),
+            "check-signs": ("hil.check_signs", "main")}
 
 
 def _optional_main(cmd: str):

@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from robot.config import ConfigError
-from robot.options import ArgParser, float_arg, int_arg, path_arg
+from robot.options import ArgParser, float_arg, int_arg, path_arg, text_arg
 from robot.types import JointMode
 
 from .can_emulator import CanEmulator
@@ -96,6 +96,13 @@ def main(argv: list[str] | None = None) -> int:
                     "sensors; default: the config's)")
     ap.add_argument("--seed", type=int_arg(0, SEED_OPTION_MAX), default=None, metavar="N",
                     help="seed of the noise, F/T biases and frame drops (default: noise.seed)")
+    ap.add_argument("--gantry-script", choices=["check-signs"], default=None,
+                    help="the fake robot hangs on its gantry and plays this scripted motion "
+                         "(what an operator does by hand for hil check-signs); implies "
+                         "--plant bridged_robot_sim")
+    ap.add_argument("--gantry-miswire", type=text_arg(2000), default=None, metavar="CHANNELS",
+                    help="with --gantry-script: invert these channels' readings, as on a "
+                         "miswired robot (comma list, e.g. l_knee,ft_left.fx,imu.gyro_y)")
     stopping = {"signal": None}
 
     def on_signal(signum: int, frame: Any) -> None:
@@ -112,8 +119,21 @@ def main(argv: list[str] | None = None) -> int:
             if args.idle_timeout is not None:
                 run_spec = dataclasses.replace(run_spec, idle_timeout_s=args.idle_timeout)
             plant = args.plant or cfg.plant
+            pargs, src = cfg.plant_args, cfg.source
+            if args.gantry_miswire is not None and args.gantry_script is None:
+                ap.error("--gantry-miswire: only with --gantry-script")
+            if args.gantry_script is not None:
+                if args.plant not in (None, "bridged_robot_sim"):
+                    ap.error(f"--gantry-script: needs --plant bridged_robot_sim, got {args.plant}")
+                pargs = dict(pargs) if plant == "bridged_robot_sim" else {}
+                plant = "bridged_robot_sim"
+                pargs.update(gantry=True, gantry_script=args.gantry_script)
+                if args.gantry_miswire is not None:
+                    pargs["gantry_miswire"] = [c.strip() for c in args.gantry_miswire.split(",")
+                                               if c.strip()]
+                src = "--gantry-script/--gantry-miswire"
             cfg = dataclasses.replace(cfg, run=run_spec, plant=plant,
-                                      plant_args=plant_args(plant, cfg.plant_args, cfg.source))
+                                      plant_args=plant_args(plant, pargs, src))
             cfg = with_noise(cfg, args.noise_scale, args.seed)
         except ConfigError as exc:
             print(f"hil sim: error: {exc}", file=sys.stderr)

@@ -27,6 +27,11 @@ the robot hanging still (physics paused, sim time running) until the first
 command with every joint in IMPEDANCE, as a real robot hangs from its crane while
 the drivers come up (the emulated drivers start OFF; without it the robot would
 collapse before the controller's stop cycles are done). A reset hangs it again.
+
+Opt-in, for ``hil check-signs``: ``gantry_script = "check-signs"`` plays
+``sim_target.gantry_script`` (the routine's motions, on the plant's time) while the
+robot hangs, and ``gantry_miswire = ["l_knee", "ft_left.fx", ...]`` reads those
+channels with the wrong sign (a miswired robot). Both off by default.
 """
 from __future__ import annotations
 
@@ -129,13 +134,21 @@ class BridgedPlant:
 
     def __init__(self, factory: Callable[[], Any], *, url: str | None = None, lc=None,
                  gt_rate_hz: float = 20.0, gantry: bool = True,
-                 log: Callable[[str], None] | None = None):
+                 log: Callable[[str], None] | None = None, gantry_script: str = "",
+                 gantry_miswire: tuple[str, ...] = ()):
         self._factory = factory
         self.plant = factory()
         self.on_reset: list[Callable[[], None]] = []   # told after every reset (the drivers)
         self.gantry = bool(gantry)
         self.on_gantry = self.gantry
         self._log = log or (lambda s: print(s, flush=True))
+        self.script = None
+        if gantry_script or gantry_miswire:
+            from .gantry_script import SCRIPTS, GantryScript
+            if gantry_script and gantry_script not in SCRIPTS:
+                raise ValueError(f"gantry_script must be one of {', '.join(SCRIPTS)}, got {gantry_script!r}")
+            self.script = GantryScript(gantry_miswire, _sole_offsets(self.plant))
+            self._playing = bool(gantry_script)
         self.bridge = LcmSimBridge(self, lc=lc, url=url, gt_rate_hz=gt_rate_hz, reset=self.reset,
                                    log=self._log)
 
@@ -160,10 +173,14 @@ class BridgedPlant:
     def sensors(self, t: float | None = None) -> SensorData:
         s = self.plant.sensors(t)
         if self.on_gantry:
+            if self.script is not None and self._playing:
+                self.script.move(s, self.plant.time)
             # held still, no physics: an accelerometer reads +g (specific force), not the
             # free fall a plant that is not stepped reports
             w, x, y, z = s.imu.quat_wxyz
             s.imu.accel = GRAVITY * np.array([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)])
+        if self.script is not None:
+            self.script.miswire(s)
         return s
 
     def push(self, force, duration: float) -> None:
@@ -187,10 +204,22 @@ class BridgedPlant:
         return getattr(self.plant, name)
 
 
+def _sole_offsets(plant: Any) -> dict[str, np.ndarray] | None:
+    """The sole centre seen from each F/T origin (both sites of the sole body of the
+    MuJoCo model), None for a plant without one."""
+    m = getattr(plant, "m", None)
+    if m is None:
+        return None
+    return {f"ft_{side}": np.asarray(m.site(f"{s}_sole_center").pos - m.site(f"{s}_ft").pos, float)
+            for side, s in (("left", "l"), ("right", "r"))}
+
+
 def bridged_robot_sim(url: str = "", gt_rate_hz: float = 20.0, gantry: bool = True,
+                      gantry_script: str = "", gantry_miswire: tuple[str, ...] = (),
                       **robot_args: Any) -> BridgedPlant:
     """Plant factory for ``hil sim`` ([plant] name = "bridged_robot_sim"): ``RobotSim(**robot_args)``
-    with the LCM bridge and the gantry."""
+    with the LCM bridge and the gantry (and, opt-in, the gantry script / miswiring)."""
     from .robot_sim import RobotSim
     return BridgedPlant(lambda: RobotSim(**robot_args), url=url or None, gt_rate_hz=gt_rate_hz,
-                        gantry=gantry)
+                        gantry=gantry, gantry_script=gantry_script,
+                        gantry_miswire=tuple(gantry_miswire))

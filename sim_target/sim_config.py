@@ -62,6 +62,10 @@ class BridgedRobotSimArgs(RobotSimArgs):
     url: str = ""                 # LCM URL of the bridge ("" = $LCM_DEFAULT_URL / default)
     gt_rate_hz: float = 20.0
     gantry: bool = True
+    # opt-in, for hil check-signs: "check-signs" plays sim_target.gantry_script while on the
+    # gantry; gantry_miswire negates channels (robot.sign_check.MISWIRABLE) as miswired
+    gantry_script: str = ""
+    gantry_miswire: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -206,6 +210,7 @@ LIMITS: dict[str, tuple] = {
 }
 CHOICES = {"clock.mode": ("lockstep", "realtime"),
            "plant.name": tuple(PLANTS),
+           "plant.args.gantry_script": ("", "check-signs"),
            "faults.error_frames.kind": ERROR_KINDS}
 TOP_LEVEL = ("buses", "plant", "clock", "noise", "latency", "driver", "faults", "run")
 
@@ -239,11 +244,31 @@ def _plant(d: dict, src: str) -> tuple[str, dict[str, Any]]:
 
 def plant_args(name: str, args: dict[str, Any], src: str) -> dict[str, Any]:
     """``args`` checked against plant ``name``'s argument table (types, limits, URL)."""
-    built = build(PLANTS[name].args, args, LIMITS, src, "plant.args.", defaults=True)
-    out = {k: getattr(built, k) for k in args}
+    built = build(PLANTS[name].args, args, LIMITS, src, "plant.args.", choices=CHOICES,
+                  defaults=True)
+    # a list stays a list (TOML's form): hil sim checks the arguments it was given again
+    out = {k: list(v) if isinstance(v, tuple) else v
+           for k, v in ((k, getattr(built, k)) for k in args)}
     if out.get("url"):
         check_lcm_url(out["url"], PLANT_URL_MAX_TTL, f"{src}: plant.args.url")
+    _check_gantry_script(built, src)
     return out
+
+
+def _check_gantry_script(built: Any, src: str) -> None:
+    """The gantry script plays only on the gantry; miswired channels must exist."""
+    if getattr(built, "gantry_script", "") and not built.gantry:
+        raise ConfigError(f"{src}: plant.args.gantry_script = {built.gantry_script!r} needs "
+                          "gantry = true (the script moves the robot only while it hangs)")
+    wired = getattr(built, "gantry_miswire", ())
+    if wired:
+        from .gantry_script import check_miswire
+        try:
+            check_miswire(wired)
+        except ValueError as e:
+            raise ConfigError(f"{src}: plant.args.gantry_miswire: {e}") from None
+        if len(set(wired)) != len(wired):
+            raise ConfigError(f"{src}: plant.args.gantry_miswire: a channel is listed twice")
 
 
 def noise_table(d: dict, src: str) -> SensorNoise:

@@ -8,7 +8,10 @@
 - Fixtures: ``private_netns`` (the reason a private network namespace cannot be made
   skips the test, once per session), ``write_toml`` (a config file from a dict, through
   tomli-w, in the test's temporary directory), ``shipped_params`` (the controller
-  parameters of config/controller.toml, for ``dataclasses.replace`` variants).
+  parameters of config/controller.toml, for ``dataclasses.replace`` variants),
+  ``can_transport`` (``tests.can_transport``: each cross-process HIL test once over
+  udp_multicast and once over SocketCAN vcan0..5, which skips naming the missing
+  kernel module where the kernel has no vcan).
 - Figures a test wants in the run's output whatever the capture mode (the fuzz tests'
   frame counts, the flood's e-stop delay): ``record_figure(text)`` from any test; they
   are printed in pytest's terminal summary under "figures".
@@ -20,18 +23,21 @@ from pathlib import Path
 
 import pytest
 
+from tests.can_transport import can_transport  # noqa: F401 - the CAN transport fixture
+
 ROOT = Path(__file__).resolve().parents[1]
 
 # modules whose tests start processes in a private network namespace
 HIL_MODULES = {
     "test_can_acceptance", "test_can_netns", "test_faults_netns", "test_hil_acceptance", "test_hil_netns",
     "test_second_host", "test_orphans", "test_can_boundary", "test_doctor_netns", "test_deploy", "test_read_only_netns", "test_device_netns",
+    "test_check_signs_netns",
 }
 # modules whose tests run for seconds each (MuJoCo scenarios, processes, large fuzz runs)
 SLOW_MODULES = HIL_MODULES | {
     "test_scenarios", "test_hil_realtime", "test_fuzz_frames", "test_operator_lease", "test_can_impostors",
     "test_hil_loop", "test_lcm_java", "test_lcm_monitoring", "test_cli", "test_plot", "test_hil_run_log",
-    "test_operator_auth", "test_operator_flood", "test_export", "test_read_only",
+    "test_operator_auth", "test_operator_flood", "test_export", "test_read_only", "test_tick_cost",
 }
 
 FIGURES: list = []

@@ -100,7 +100,7 @@ def scenario_sim_kill_restart(work: Path, res: dict) -> None:
     op = tap = None
     try:
         op = h.Operator(rig.url)
-        tap = h.CanTap(rig.bus_cfg.buses)
+        tap = rig.tap()
         rig.start_sim()
         ctl = rig.start_controller()
         _stand(op)
@@ -153,7 +153,7 @@ def _controller_gone(work: Path, res: dict, how: str) -> None:
     op = tap = None
     try:
         op = h.Operator(rig.url)
-        tap = h.CanTap(rig.bus_cfg.buses)
+        tap = rig.tap()
         rig.start_sim()
         ctl = rig.start_controller()
         _stand(op)
@@ -237,7 +237,7 @@ def scenario_sim_stall(work: Path, res: dict) -> None:
     op = tap = None
     try:
         op = h.Operator(rig.url)
-        tap = h.CanTap(rig.bus_cfg.buses)
+        tap = rig.tap()
         rig.start_sim()
         ctl = rig.start_controller()
         _stand(op, hold_s=0.5)

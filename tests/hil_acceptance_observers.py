@@ -20,12 +20,20 @@ class PhaseError(RuntimeError):
 class CanSniffer:
     """Passive listener on udp_multicast CAN buses: joins each bus's group and port
     (python-can's own socket set-up: SO_REUSEPORT, hop limit 0) and records every
-    datagram with its arrival time, while ``recording``. Sends nothing."""
+    datagram with its arrival time, while ``recording``. Sends nothing. On SocketCAN
+    buses (vcan) a raw CAN socket per bus, each frame kept as the udp_multicast datagram
+    of the same frame (``tests.can_transport``), so the decoding is the same."""
 
     def __init__(self, buses):
+        from tests import can_transport
         from tests.netns_can_tap import listen_on_buses
         self.names = [b.name for b in buses]
-        self._g, self._socks = listen_on_buses(buses)
+        self._as_datagram = None
+        if buses and all(b.interface == "socketcan" for b in buses):
+            self._g, self._socks = [], [can_transport.raw_can_socket(b.channel) for b in buses]
+            self._as_datagram = can_transport.can_frame_to_datagram
+        else:
+            self._g, self._socks = listen_on_buses(buses)
         self._index = {s.fileno(): i for i, s in enumerate(self._socks)}
         self.frames: list[tuple[int, int, bytes]] = []   # (bus index, monotonic ns, datagram)
         self.counts = [0] * len(self._socks)             # datagrams per bus (always)
@@ -49,6 +57,8 @@ class CanSniffer:
                         break
                     except OSError:
                         return
+                    if self._as_datagram is not None:
+                        data = self._as_datagram(data)
                     got = True
                     self.counts[i] += 1
                     if self.recording:
@@ -89,6 +99,9 @@ class CanSniffer:
                 g.shutdown()
             except Exception:  # noqa: BLE001
                 pass
+        if self._as_datagram is not None:
+            for s in self._socks:
+                s.close()
 
 
 def decode_frames(names: list[str], raw: list[tuple[int, int, bytes]]) -> list[dict]:

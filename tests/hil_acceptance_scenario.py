@@ -40,19 +40,22 @@ def run_scenario(work: Path) -> dict:
     from hil.hil_run_config import sim_config
     from hil.monitoring import LcmLogger
     from lcmtypes import channels
+    from tests import can_transport
     if not netns.inside():
         raise RuntimeError("run_scenario must run inside hil.netns (HIL_NETNS=1)")
     work.mkdir(parents=True, exist_ok=True)
     url = channels.udpm_url(LCM_PORT)
     env = child_env(url)
-    sim = sim_config(url, "lockstep", idle_timeout_s=30.0)
+    transport = can_transport.current()           # $HIL_CAN_TRANSPORT: udp_multicast unless vcan
+    sim = transport.sim_config(sim_config(url, "lockstep", idle_timeout_s=30.0))
     (work / "sim.toml").write_text(tomli_w.dumps(sim))
     sim_argv = [sys.executable, "-m", "sim_target.hil_sim", "--config", str(work / "sim.toml")]
     ctl_argv = [sys.executable, "-m", "hil.controller_process", "--config",
-                str(CONFIG / "controller_process.toml"), "--clock", "lockstep", "--lcm-url", url]
-    buses = load_bus_config(CONFIG / "buses.toml").buses
+                str(transport.process_config), "--clock", "lockstep", "--lcm-url", url]
+    buses = load_bus_config(transport.buses).buses
     log_path = work / "scenario.lcmlog"
-    res: dict[str, Any] = {"lcm_url": url, "log": str(log_path), "buses": [b.name for b in buses]}
+    res: dict[str, Any] = {"lcm_url": url, "log": str(log_path), "buses": [b.name for b in buses],
+                           "transport": transport.name}
     children = []
     sniffer = None
     op = None

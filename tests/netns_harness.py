@@ -3,7 +3,7 @@
 (``hil controller``) as separate processes inside a private network namespace, an
 operator on LCM, and a tap on every CAN bus.
 
-Three parts, one module each, all reached through this one (``from tests import
+Four parts, one module each, all reached through this one (``from tests import
 netns_harness as h``):
 
 - :mod:`tests.netns_processes`: the pytest side -- :func:`run_driver` runs ``python -m
@@ -15,6 +15,10 @@ netns_harness as h``):
 - :mod:`tests.netns_operator`: :class:`Operator` is what an operator sees on LCM (every
   status, the fake robot's ground truth, every ack) and :func:`command` sends the
   operator's commands;
+- :mod:`tests.can_transport`: the CAN transport (udp_multicast, or SocketCAN vcan0..5
+  where the kernel has vcan), the ``can_transport`` fixture; ``run_driver(...,
+  transport=)`` creates its interfaces in the namespace and ``Rig`` (``rig.tap()``)
+  runs on it;
 - :mod:`tests.netns_can_tap`: :class:`CanTap` records every datagram on every bus and
   can send SYNCs of its own. The emulated drivers answer only on SYNC, so once the
   controller is gone, a SYNC from the tap is the only way to hear what state the

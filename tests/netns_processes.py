@@ -37,13 +37,16 @@ def namespace_problem() -> str | None:
     return netns.unavailable_reason()
 
 
-def namespace_run(argv: list[str], timeout_s: float) -> subprocess.CompletedProcess:
+def namespace_run(argv: list[str], timeout_s: float, transport=None) -> subprocess.CompletedProcess:
     """``argv`` in a fresh private namespace with this checkout first on the path; the
-    test fails (the process group killed) if it does not finish within ``timeout_s``."""
+    test fails (the process group killed) if it does not finish within ``timeout_s``.
+    ``transport`` (a ``tests.can_transport.CanTransport``; None: udp_multicast) sets up
+    its CAN interfaces inside the namespace first (vcan0..5 for vcan)."""
     import pytest
 
     from hil import netns
-    proc = subprocess.Popen(netns.wrap(argv), cwd=ROOT, stdout=subprocess.PIPE,
+    inner = list(argv) if transport is None else transport.wrap(list(argv))
+    proc = subprocess.Popen(netns.wrap(inner), cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True,
                             env=dict(os.environ, PYTHONPATH=str(ROOT)))
     try:
@@ -56,13 +59,14 @@ def namespace_run(argv: list[str], timeout_s: float) -> subprocess.CompletedProc
     return subprocess.CompletedProcess(argv, proc.returncode, out, err)
 
 
-def run_driver(module: str, scenario: str, work: Path, timeout_s: float) -> dict:
-    """Run ``python -m module scenario work`` in a fresh private namespace; its
-    last stdout line (JSON) as a dict."""
+def run_driver(module: str, scenario: str, work: Path, timeout_s: float,
+               transport=None) -> dict:
+    """Run ``python -m module scenario work`` in a fresh private namespace (on
+    ``transport``, see :func:`namespace_run`); its last stdout line (JSON) as a dict."""
     import pytest
 
     work.mkdir(parents=True, exist_ok=True)
-    r = namespace_run([sys.executable, "-m", module, scenario, str(work)], timeout_s)
+    r = namespace_run([sys.executable, "-m", module, scenario, str(work)], timeout_s, transport)
     lines = r.stdout.strip().splitlines()
     try:
         res = json.loads(lines[-1])
@@ -115,25 +119,35 @@ class Rig:
     up (the controller's own real-time set-up; the fake robot on CPU 0 with
     SCHED_FIFO), else ``--no-rt`` and no placement: without that placement a loaded
     machine can make the fake robot miss enough SYNCs for the controller to fault on
-    stale devices before any fault is injected."""
+    stale devices before any fault is injected.
+
+    ``transport``: the CAN transport (``tests.can_transport``: ``"udp_multicast"``,
+    config/buses.toml and controller_process.toml, or ``"vcan"``, buses_vcan.toml and
+    controller_process_vcan.toml, whose interfaces the namespace runner created);
+    None: the driver's, ``$HIL_CAN_TRANSPORT`` (udp_multicast when unset)."""
 
     def __init__(self, work: Path, *, clock: str = "lockstep", lcm_port: int = 7667,
-                 idle_timeout_s: float = 60.0, res: dict | None = None, rt: bool = False):
+                 idle_timeout_s: float = 60.0, res: dict | None = None, rt: bool = False,
+                 transport: str | None = None):
         from drivers.bus_config import load_bus_config
         import tomli_w
 
         from hil.hil_run_children import child_env
         from hil.hil_run_config import sim_config
         from lcmtypes import channels
+        from tests import can_transport
         self.work = work
         work.mkdir(parents=True, exist_ok=True)
         self.clock = clock
         self.rt = rt
+        self.transport = (can_transport.current() if transport is None
+                          else can_transport.TRANSPORTS[transport])
         self.url = channels.udpm_url(lcm_port)
         self.env = child_env(self.url)
-        self.bus_cfg = load_bus_config(CONFIG / "buses.toml")
+        self.bus_cfg = load_bus_config(self.transport.buses)
         self.sim_path = work / "sim.toml"
-        self.sim_path.write_text(tomli_w.dumps(sim_config(self.url, clock, idle_timeout_s)))
+        sim = self.transport.sim_config(sim_config(self.url, clock, idle_timeout_s))
+        self.sim_path.write_text(tomli_w.dumps(sim))
         self.res = res if res is not None else {}
         self.sims: list = []            # every fake robot started (restarts append)
         self.ctl = None
@@ -161,12 +175,17 @@ class Rig:
 
     def start_controller(self, extra: tuple[str, ...] = (), timeout_s: float = 60.0):
         argv = [sys.executable, "-m", "hil.controller_process", "--config",
-                str(CONFIG / "controller_process.toml"), "--clock", self.clock, "--lcm-url", self.url]
+                str(self.transport.process_config), "--clock", self.clock, "--lcm-url", self.url]
         if self.clock == "realtime" and not self.rt:
             argv.append("--no-rt")
         self.ctl = self._spawn("controller", argv + list(extra))
         self.ctl.wait_line("hil controller: ready", timeout_s)
         return self.ctl
+
+    def tap(self):
+        """A recorder of every bus of this rig's transport (``tests.netns_can_tap.CanTap``'s
+        interface)."""
+        return self.transport.tap(self.bus_cfg.buses)
 
     @staticmethod
     def signal(child, sig: int) -> None:

@@ -1,8 +1,9 @@
-"""Cross-process HIL over ``udp_multicast``: the controller side (RobotBus) and the
-fake robot (``hil_sim.run`` with the fake plant, ``fake_sim_argv``) as separate processes,
-talking only CAN-over-UDP, in lock-step, inside a private network namespace
-(``unshare -rn``; lo up with multicast, 224.0.0.0/4 routed via lo). hop_limit is 0
-and nothing leaves the namespace. Every subprocess has a timeout and is killed (with
+"""Cross-process HIL over CAN: the controller side (RobotBus) and the fake robot
+(``hil_sim.run`` with the fake plant, ``fake_sim_argv``) as separate processes, talking
+only CAN, in lock-step, inside a private network namespace (``unshare -rn``; lo up with
+multicast, 224.0.0.0/4 routed via lo). Once per transport (``tests.can_transport``):
+CAN-over-UDP (``udp_multicast``, hop_limit 0), and SocketCAN vcan0..5 created inside
+the namespace where the kernel has vcan. Nothing leaves the namespace. Every subprocess has a timeout and is killed (with
 its process group) on expiry: the test fails rather than hangs."""
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
+
 
 ROOT = Path(__file__).resolve().parents[1]
 NETNS_SETUP = "ip link set lo up multicast on && ip route add 224.0.0.0/4 dev lo"
@@ -123,13 +125,13 @@ def _run_in_netns(args: list[str], timeout: float) -> subprocess.CompletedProces
     return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
 
-def test_lockstep_hil_over_udp_multicast_in_private_netns(tmp_path):
+def test_lockstep_hil_over_can_in_private_netns(tmp_path, can_transport):
     reason = _netns_available()
     if reason:
         pytest.skip(reason)
     sim = tmp_path / "sim.toml"
     sim.write_text(textwrap.dedent(f'''
-        buses = "{ROOT / 'config' / 'buses.toml'}"
+        buses = "{can_transport.buses}"
         [clock]
         mode = "lockstep"
         control_rate_hz = 500.0
@@ -143,8 +145,8 @@ def test_lockstep_hil_over_udp_multicast_in_private_netns(tmp_path):
     '''))
     script = tmp_path / "host.py"
     script.write_text(HOST_SCRIPT)
-    r = _run_in_netns([sys.executable, str(script), str(sim),
-                       str(ROOT / "config" / "buses.toml"), str(TICKS)], timeout=120)
+    r = _run_in_netns(can_transport.wrap([sys.executable, str(script), str(sim),
+                                          str(can_transport.buses), str(TICKS)]), timeout=120)
     assert r.returncode == 0, f"rc={r.returncode}\nstdout:\n{r.stdout}\nstderr:\n{r.stderr}"
     res = json.loads(r.stdout.strip().splitlines()[-1])
     print(json.dumps(res))
@@ -154,8 +156,12 @@ def test_lockstep_hil_over_udp_multicast_in_private_netns(tmp_path):
     assert all(m == 2 for m in res["modes"])
     assert abs(res["fz_left"] - 392.4) < 30.0
     assert abs(sum(x * x for x in res["quat"]) - 1.0) < 1e-6
-    # udp echoes our own frames; the socket filter drops them before they reach us
-    assert res["kernel_filter"] and res["echoes"] == 0
+    if can_transport.name == "udp_multicast":
+        # udp echoes our own frames; the socket filter drops them before they reach us
+        assert res["kernel_filter"] and res["echoes"] == 0
+    else:
+        # SocketCAN delivers a socket's own frames only with receive_own_messages (off)
+        assert res["echoes"] == 0
     assert res["bus_off_ft"] == 1              # error frames survive the transport
     emu = res["emulator"]
     assert emu["steps"] >= 0.95 * TICKS and emu["commands_accepted"] > 0.9 * 12 * TICKS

@@ -28,7 +28,7 @@ DEVICE = "l_knee"
 
 def _device(rig: h.Rig, *args: str) -> dict:
     r = subprocess.run([sys.executable, "-m", "hil.device_cli", "--config",
-                        str(h.CONFIG / "controller_process.toml"), *args],
+                        str(rig.transport.process_config), *args],
                        cwd=h.ROOT, env=rig.env, capture_output=True, text=True, timeout=120)
     lines = r.stdout.strip().splitlines()
     report = None
@@ -69,8 +69,9 @@ SCENARIOS = {"device": scenario_device}
 
 
 @pytest.fixture(scope="module")
-def device_runs(tmp_path_factory):
-    return h.run_driver(MODULE, "device", tmp_path_factory.mktemp("device"), timeout_s=300)
+def device_runs(can_transport, tmp_path_factory):
+    return h.run_driver(MODULE, "device", tmp_path_factory.mktemp("device"), timeout_s=300,
+                        transport=can_transport)
 
 
 def _report(run: dict, rc: int = 0) -> dict:

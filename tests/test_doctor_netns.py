@@ -29,7 +29,7 @@ GANTRY = True
 
 def _doctor(rig: h.Rig) -> dict:
     r = subprocess.run([sys.executable, "-m", "hil.doctor", "--config",
-                        str(h.CONFIG / "controller_process.toml"), "--json"],
+                        str(rig.transport.process_config), "--json"],
                        cwd=h.ROOT, env=rig.env, capture_output=True, text=True, timeout=120)
     lines = r.stdout.strip().splitlines()
     return {"rc": r.returncode, "report": json.loads(lines[-1]) if lines else None,
@@ -60,8 +60,9 @@ SCENARIOS = {"doctor": scenario_doctor}
 
 
 @pytest.fixture(scope="module")
-def doctor_runs(tmp_path_factory):
-    return h.run_driver(MODULE, "doctor", tmp_path_factory.mktemp("doctor"), timeout_s=300)
+def doctor_runs(can_transport, tmp_path_factory):
+    return h.run_driver(MODULE, "doctor", tmp_path_factory.mktemp("doctor"), timeout_s=300,
+                        transport=can_transport)
 
 
 def _failed(run: dict) -> dict:

@@ -1,6 +1,8 @@
 """Faults of whole processes, across processes (issue 14, "Faults not yet covered"):
-``hil sim`` (the fake robot) and ``hil controller`` over udp_multicast CAN and udpm
-LCM inside a private network namespace; each scenario runs in a fresh one.
+``hil sim`` (the fake robot) and ``hil controller`` over udp_multicast CAN (and over
+SocketCAN vcan0..5 where the kernel has vcan: the ``can_transport`` fixture,
+``tests.can_transport``) and udpm LCM inside a private network namespace; each scenario
+runs in a fresh one.
 
 - the fake robot SIGKILLed mid-walk and restarted: FAULT (stale devices), then an
   operator ``clear`` brings the same controller back to READY and STAND;
@@ -43,13 +45,13 @@ STALE_TICKS = 10                  # safety.stale_ticks of config/controller_proc
 
 
 # ====================================================================== tests
-def _run(name: str, tmp_path: Path) -> dict:
-    return h.run_driver(MODULE, name, tmp_path / name, timeout_s=150)
+def _run(name: str, tmp_path: Path, transport) -> dict:
+    return h.run_driver(MODULE, name, tmp_path / name, timeout_s=150, transport=transport)
 
 
 @pytest.mark.timeout(200)
-def test_fake_robot_killed_mid_walk_faults_and_clear_recovers_after_restart(tmp_path):
-    res = _run("sim_kill_restart", tmp_path)
+def test_fake_robot_killed_mid_walk_faults_and_clear_recovers_after_restart(tmp_path, can_transport):
+    res = _run("sim_kill_restart", tmp_path, can_transport)
     w = h.phase(res, "walking")
     assert w["walk_ack"]["accepted"] and w["steps"] >= 2 and not w["truth"]["fallen"]
     f = h.phase(res, "fault")
@@ -95,16 +97,16 @@ def _check_watchdog(res: dict) -> dict:
 
 
 @pytest.mark.timeout(200)
-def test_controller_killed_drivers_damp_within_their_watchdog_time(tmp_path):
-    res = _run("controller_kill", tmp_path)
+def test_controller_killed_drivers_damp_within_their_watchdog_time(tmp_path, can_transport):
+    res = _run("controller_kill", tmp_path, can_transport)
     assert res.get("controller_rc") == -signal.SIGKILL, res.get("controller_rc")
     _check_watchdog(res)
     assert res.get("ok"), res.get("error")
 
 
 @pytest.mark.timeout(200)
-def test_controller_stopped_drivers_damp_and_stay_latched_until_clear(tmp_path):
-    res = _run("controller_stop", tmp_path)
+def test_controller_stopped_drivers_damp_and_stay_latched_until_clear(tmp_path, can_transport):
+    res = _run("controller_stop", tmp_path, can_transport)
     _check_watchdog(res)
     r = h.phase(res, "resumed")
     print(f"resumed: {r}")
@@ -119,7 +121,7 @@ def test_controller_stopped_drivers_damp_and_stay_latched_until_clear(tmp_path):
 
 
 @pytest.mark.timeout(800)
-def test_realtime_stall_of_the_fake_robot_faults_and_damps(tmp_path):
+def test_realtime_stall_of_the_fake_robot_faults_and_damps(tmp_path, can_transport):
     # The precondition -- standing in real time before the stall is injected --
     # needs both CPUs of a 2-core machine for the two real-time processes; on a loaded
     # or stolen-from VM the pair sometimes faults before it (a watchdog TIMEOUT or a
@@ -128,7 +130,7 @@ def test_realtime_stall_of_the_fake_robot_faults_and_damps(tmp_path):
     # assertions below hold for the run that reached the stall, and every attempt is
     # printed.
     for attempt in range(5):
-        res = _run("sim_stall", tmp_path / f"attempt{attempt}")
+        res = _run("sim_stall", tmp_path / f"attempt{attempt}", can_transport)
         if "stall" in res or "HarnessError" not in str(res.get("error", "")):
             break                          # reached the stall, or failed otherwise
         print(f"stall attempt {attempt}: no stall injected: {str(res.get('error'))[:300]}")
@@ -148,8 +150,8 @@ def test_realtime_stall_of_the_fake_robot_faults_and_damps(tmp_path):
 
 
 @pytest.mark.timeout(200)
-def test_plant_reset_under_a_running_controller_is_detected(tmp_path):
-    res = _run("plant_reset", tmp_path)
+def test_plant_reset_under_a_running_controller_is_detected(tmp_path, can_transport):
+    res = _run("plant_reset", tmp_path, can_transport)
     r = h.phase(res, "reset")
     print(f"reset: {r}")
     assert r["ack"]["accepted"], r

@@ -1,7 +1,10 @@
 """Acceptance of the HIL process room, end to end: ``hil sim`` (MuJoCo behind the
 CAN emulator) and ``hil controller`` as separate processes, talking only CAN
-(udp_multicast, hop_limit 0) and LCM (udpm, ttl=0), inside a private network
-namespace made by ``hil.netns``, lock-step (deterministic, faster than real time).
+(udp_multicast, hop_limit 0; and SocketCAN vcan0..5 where the kernel has vcan: the
+``can_transport`` fixture of ``tests.can_transport``, the scenario once per transport)
+and LCM (udpm, ttl=0), inside a private network namespace made by ``hil.netns``,
+lock-step (deterministic, faster than real time). The 30 Ns push run goes through
+``hil run`` and is udp_multicast only.
 
 One scenario run (a module fixture) is observed three ways: over LCM like an
 operator, by a passive CAN listener on every bus (a third member of each
@@ -64,10 +67,10 @@ def namespace():
 
 
 @pytest.fixture(scope="module")
-def scenario(namespace, tmp_path_factory):
+def scenario(namespace, can_transport, tmp_path_factory):
     work = tmp_path_factory.mktemp("hil_acceptance")
     r = namespace_run([sys.executable, "-m", "tests.hil_acceptance_scenario", "scenario", str(work)],
-                      timeout_s=150)
+                      timeout_s=150, transport=can_transport)
     assert r.returncode == 0, f"rc={r.returncode}\n{r.stdout[-4000:]}\n{r.stderr[-4000:]}"
     res = json.loads(r.stdout.strip().splitlines()[-1])
     res["work"] = str(work)

@@ -41,7 +41,7 @@ def scenario_read_only(work: Path, res: dict) -> None:
     try:
         op = h.Operator(rig.url)
         tel = MessageCollector(op.lc, channels.TELEMETRY, raw=True)
-        tap = h.CanTap(rig.bus_cfg.buses)
+        tap = rig.tap()
         rig.start_sim()
         ctl = rig.start_controller(("--read-only",))
         ready = op.wait_state("ready", 60.0)
@@ -92,8 +92,9 @@ SCENARIOS = {"read_only": scenario_read_only}
 
 # ====================================================================== test
 @pytest.mark.timeout(300)
-def test_read_only_controller_never_enables_the_fake_robot(tmp_path):
-    res = h.run_driver(MODULE, "read_only", tmp_path / "read_only", timeout_s=240)
+def test_read_only_controller_never_enables_the_fake_robot(tmp_path, can_transport):
+    res = h.run_driver(MODULE, "read_only", tmp_path / "read_only", timeout_s=240,
+                       transport=can_transport)
     ready = h.phase(res, "ready")
     assert ready["read_only"] and "READ-ONLY" in ready["announce"], ready
     for kind, a in h.phase(res, "refused").items():

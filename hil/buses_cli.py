@@ -27,7 +27,9 @@ from drivers.bus_config import BusConfig, BusSpec, load_bus_config
 from robot.config import ConfigError
 
 PROG = "hil buses"
-DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "config" / "buses_robot.toml"
+# as every hil tool: this checkout's development configuration (the one `make demo`
+# runs); on the robot PC the configs are named (the units and deploy/can-up.sh do)
+DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "config" / "buses.toml"
 _VCAN = re.compile(r"vcan\d+")
 
 
@@ -140,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = ArgParser(prog=PROG, description="CAN buses of a bus config: devices, recording, "
                                           "bring-up commands")
     ap.add_argument("--config", type=path_arg("file"), default=DEFAULT_CONFIG,
-                    help="bus config TOML (default config/buses_robot.toml)")
+                    help="bus config TOML (default config/buses.toml; the robot PC's: "
+                         "config/buses_robot.toml)")
     out = ap.add_mutually_exclusive_group()
     out.add_argument("--json", action="store_true", help="last line: one JSON object")
     out.add_argument("--ip-commands", action="store_true",

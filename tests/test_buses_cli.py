@@ -37,9 +37,13 @@ def test_robot_buses_listed_with_devices_and_record_commands(capsys):
     assert "cantools decode drivers/hubo.dbc" in out
 
 
-def test_default_config_is_the_robot_pc(capsys):
-    assert run(capsys)[1] == run(capsys, "--config", ROBOT)[1].replace(ROBOT, str(
+def test_default_config_is_the_development_machines_as_for_every_tool(capsys):
+    from hil import check_signs, device_cli, doctor
+    assert run(capsys)[1] == run(capsys, "--config", UDP)[1].replace(UDP, str(
         buses_cli.DEFAULT_CONFIG))
+    # the process-config tools default to the process config whose buses these are
+    for mod in (doctor, device_cli, check_signs):
+        assert mod.DEFAULT_CONFIG.name == "controller_process.toml", mod.__name__
 
 
 def test_fd_buses_show_the_data_phase(capsys):

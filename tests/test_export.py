@@ -147,19 +147,30 @@ def test_bad_options_exit_2(scenario_log, tmp_path, capsys):
         assert word in capsys.readouterr().err, argv
 
 
-def test_parquet(scenario_log, tmp_path, capsys):
+def test_parquet(scenario_log, tmp_path):
+    import pyarrow.parquet as pq          # a dev dependency: the Parquet path always runs
     path, _ = scenario_log
-    rc = export_main([str(path), "--csv", str(tmp_path), "--parquet"])
-    try:
-        import pyarrow.parquet as pq
-    except ImportError:
-        assert rc == 2
-        assert "--parquet: pyarrow is not installed" in capsys.readouterr().err
-        assert not list(tmp_path.iterdir())          # refused before writing anything
-        return
-    assert rc == 0
+    assert export_main([str(path), "--csv", str(tmp_path), "--parquet"]) == 0
     t = pq.read_table(tmp_path / "telemetry.parquet")
     assert "q_l_knee_rad" in t.column_names and t.num_rows == _events(path)[channels.TELEMETRY]
+    csv_rows = (tmp_path / "telemetry.csv").read_text().count("\n") - 1
+    assert csv_rows == t.num_rows
+
+
+def test_parquet_without_pyarrow_is_refused_before_writing(scenario_log, tmp_path, capsys,
+                                                          monkeypatch):
+    import importlib
+    real = importlib.import_module
+
+    def no_pyarrow(name, *a):
+        if name.startswith("pyarrow"):
+            raise ImportError(f"No module named {name!r}")
+        return real(name, *a)
+    monkeypatch.setattr(importlib, "import_module", no_pyarrow)
+    path, _ = scenario_log
+    assert export_main([str(path), "--csv", str(tmp_path), "--parquet"]) == 2
+    assert "--parquet: pyarrow is not installed" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())          # refused before writing anything
 
 
 def test_help_through_hil():

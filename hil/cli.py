@@ -101,18 +101,20 @@ def build_parser() -> argparse.ArgumentParser:
                            ("doctor", "preflight checks of the robot PC (PASS/FAIL with the fix)"),
                            ("device", "one device at a time: list, query, clear, mode off|damping, tare"),
                            ("check-signs", "confirm joint signs, F/T axes and the IMU frame on the "
-                            "gantry (moved by hand)")):
+                            "gantry (moved by hand)"),
+                           ("bench", "push-recovery envelope vs the LIP capturability bound "
+                            "(sweeps, local or Dask)")):
         pp = sub.add_parser(name, help=helptext, add_help=False)
         pp.add_argument("args", nargs=argparse.REMAINDER)
     return ap
 
 
 PASSTHROUGH = ("bus-load", "sim", "controller", "cmd", "console", "spy", "log", "plot", "netns", "run",
-               "export", "buses", "doctor", "device", "check-signs")
+               "export", "buses", "doctor", "device", "check-signs", "bench")
 # subcommands whose module may be missing from an installation: (module, its main)
 OPTIONAL = {"export": ("hil.export", "main"), "buses": ("hil.buses_cli", "main"),
             "doctor": ("hil.doctor", "main"), "device": ("hil.device_cli", "main"),
-            "check-signs": ("hil.check_signs", "main")}
+            "check-signs": ("hil.check_signs", "main"), "bench": ("hil.bench_cli", "main")}
 
 
 def _optional_main(cmd: str):

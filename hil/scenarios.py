@@ -28,6 +28,7 @@ if TYPE_CHECKING:  # the simulator is imported when a scenario runs, never with 
 
 DIRECTIONS = {"left": (0.0, 1.0), "right": (0.0, -1.0), "forward": (1.0, 0.0), "backward": (-1.0, 0.0)}
 ABLATIONS = ("none", "no-step-time", "no-step-position", "no-adjustors")
+SUPPORTS = ("single", "double")   # run_push: the support phase the push starts in
 
 
 @dataclass
@@ -319,14 +320,18 @@ def run_terrain(block_height: float, steps: int, step_length: float = 0.15, opts
 
 
 def run_push(direction: str, impulse: float, push_duration: float = 0.1, phase: float = 0.5, inward: bool = False,
-             steps: int = 12, opts: ScenarioOptions | None = None) -> ScenarioResult:
+             steps: int = 12, opts: ScenarioOptions | None = None, support: str = "single") -> ScenarioResult:
     """Walking in place; the push starts at fraction `phase` of a single-support phase
     after a warm-up of 4 steps. Lateral pushes: by default during the single support whose
-    swing leg is on the push side (outward), `inward` the other one."""
+    swing leg is on the push side (outward), `inward` the other one.
+    `support="double"`: at fraction `phase` of the double support just before that swing
+    leg lifts off (from the other foot's touchdown to this one's lift-off)."""
     opts = opts or ScenarioOptions()
     _check_push(impulse, direction, push_duration)
     if not (math.isfinite(phase) and 0.0 <= phase <= 1.0):
         raise ValueError(f"--phase must be in [0, 1], got {phase}")
+    if support not in SUPPORTS:
+        raise ValueError(f"support must be one of {', '.join(SUPPORTS)}, got {support!r}")
     p = controller_params(opts)
     if not 6 <= steps <= 200:
         raise ValueError(f"--steps must be in [6, 200] for a push, got {steps}")
@@ -351,6 +356,9 @@ def run_push(direction: str, impulse: float, push_duration: float = 0.1, phase: 
             recovery.update(math.hypot(tm.cp[0] - tm.cp_ref[0], tm.cp[1] - tm.cp_ref[1]), c.steps_completed)
             return
         seg = c.plan.segments[c.k]
+        if support == "double":
+            _double_support_tick(run, loop, seg, state, swing_side, warmup, phase, push)
+            return
         in_ssp = seg.phase == Phase.STEP and tm.support != 0 and seg.swing == swing_side
         # the single supports of this swing side as they really last (a touchdown comes
         # before the planned time when the foot meets the ground early): the phase is a
@@ -365,8 +373,11 @@ def run_push(direction: str, impulse: float, push_duration: float = 0.1, phase: 
         if state["k"] != c.k:
             state["k"], state["t_ssp"] = c.k, loop.t
         if loop.t >= state["t_ssp"] + phase * state["ssp_len"]:
-            _apply_push(run, impulse, direction, push_duration, loop.t)
-            recovery.pushed(c.steps_completed)
+            push(run, loop)
+
+    def push(run: Run, loop):
+        _apply_push(run, impulse, direction, push_duration, loop.t)
+        recovery.pushed(run.ctrl.steps_completed)
 
     intent = OperatorIntent(Gait.WALK, steps, 0.0)
     r.run(_walk_duration(p, steps, p.gait.step_time) + 1.0, lambda t: intent, tick)
@@ -375,12 +386,35 @@ def run_push(direction: str, impulse: float, push_duration: float = 0.1, phase: 
         "ablation": opts.ablation, "pushed": bool(r.push_times),
         "max_delta_xi_eos_m": [float(r.max_dxi[0]), float(r.max_dxi[1])], "max_delta_t_s": float(r.max_dt),
         "steps_to_recover": recovery.steps_to_recover, "czmp_saturated_s": r.saturated_s})
+    if support != "single":   # the key only where it is new, so single-support results read as before
+        res.extra["support"] = support
     if not r.push_times and res.survived:
         res.survived, res.reason = False, "the push was never applied"
     return res
 
 
 # ---------------------------------------------------------------------------------------
+def _double_support_tick(run: Run, loop, seg, state: dict, swing_side: int, warmup: int, phase: float,
+                         push) -> None:
+    """run_push's trigger in double support: the double supports that end with
+    `swing_side` lifting off, timed as they really last (a touchdown can come early, a
+    lift-off can be held); the push at `phase` of the one after the warm-up, as a
+    fraction of the last one measured."""
+    c, tm = run.ctrl, run.ctrl.telemetry
+    if tm.support != 0:
+        state["last_swing"] = seg.swing
+    in_dsp = seg.phase == Phase.STEP and tm.support == 0 and state.get("last_swing") == 1 - swing_side
+    if in_dsp and state["open"] is None:
+        state["open"] = (c.k, loop.t)
+    elif not in_dsp and state["open"] is not None:
+        state["dsp_len"] = loop.t - state["open"][1]
+        state["open"] = None
+    if not in_dsp or c.k < warmup or state.get("dsp_len") is None:
+        return
+    if loop.t >= state["open"][1] + phase * state["dsp_len"]:
+        push(run, loop)
+
+
 def _apply_push(run: Run, impulse: float, direction: str, duration: float, t: float) -> None:
     d = DIRECTIONS[direction]
     f = impulse / duration

@@ -36,6 +36,8 @@ class FakeCore:
         self.telemetry = Telemetry()
         self.telemetry.foot_l = np.array([0.0, 0.1])
         self.telemetry.foot_r = np.array([0.0, -0.1])
+        self.fall_state = self.telemetry       # what the fall check reads: cp, foot_l, foot_r
+        self.support = self.telemetry.support
         self.steps_completed = 0
         self.walk_ticks = walk_ticks
         self._left = 0

@@ -57,6 +57,9 @@ TOOLS: dict[tuple[str, ...], tuple[list[str], list[str], list[str]]] = {
     ("identify", "com-model"): (["identify", "com-model"], [], []),
     ("run",): (["run"], [], []),
     ("sim",): (["sim"], [], []),
+    ("check-signs",): (["check-signs"], [], []),
+    ("bench", "push"): (["bench", "push"], [], []),
+    ("bench_tick",): ([], [], []),
     ("controller",): (["controller"], [], []),
     ("cmd",): (["cmd"], ["stand"], []),
     ("cmd", "take"): (["cmd", "take"], [], []),
@@ -101,7 +104,8 @@ ROWS: list[tuple[tuple[str, ...], str, tuple[str, ...]]] = [
         ("--telemetry-rate", NUM), ("--sim-cpu", INT), ("--sim-fifo", INT), ("--timeout", NUM)]],
     *[(("sim",), o, v) for o, v in [
         ("--config", FILE_IN), ("--plant", CHOICE + ("os:system",)), ("--max-steps", INT),
-        ("--idle-timeout", NUM), ("--noise-scale", NUM), ("--seed", INT)]],
+        ("--idle-timeout", NUM), ("--noise-scale", NUM), ("--seed", INT),
+        ("--gantry-script", CHOICE), ("--gantry-miswire", TEXT + ("bogus", ",,"))]],
     *[(("controller",), o, v) for o, v in [
         ("--config", FILE_IN), ("--clock", CHOICE), ("--buses", FILE_IN),
         ("--port-base", INT + ("70000",)), ("--lcm-url", URL), ("--script", FILE_IN),
@@ -126,6 +130,18 @@ ROWS: list[tuple[tuple[str, ...], str, tuple[str, ...]]] = [
     (("export",), "--csv", DIR),
     *[(("bus-load",), o, v) for o, v in [
         ("--config", FILE_IN), ("--rate", NUM), ("--max-load", NUM)]],
+    *[(("check-signs",), o, v) for o, v in [
+        ("--config", FILE_IN), ("--port-base", INT + ("70000",)), ("--only", CHOICE + ("joints,x",)),
+        ("--joints", CHOICE + ("l_knee,x",)), ("--timeout-s", NUM)]],
+    *[(("bench", "push"), o, v) for o, v in [
+        ("--payload-kg", NUM), ("--noise-scale", NUM), ("--seeds", INT), ("--rate-hz", NUM),
+        ("--transport", CHOICE), ("--resolution-ns", NUM), ("--start-ns", NUM), ("--steps", INT),
+        ("--directions", CHOICE + ("forward,x",)), ("--forms", CHOICE),
+        ("--single-phases", NUM + ("0.5,x", "1.5")), ("--double-phases", NUM + ("-0.5",)),
+        ("--jobs", INT), ("--cluster", URL + ("tcp://",)), ("--output", FILE_OUT + ("out.txt",)),
+        ("--csv", FILE_OUT), ("--png", IMAGE_OUT)]],
+    *[(("bench_tick",), o, v) for o, v in [
+        ("--seconds", NUM), ("--rate-hz", NUM), ("--cprofile", FILE_OUT)]],
     (("bench_core",), "--ticks", INT),
     *[(("bench_can",), o, v) for o, v in [("--ticks", INT), ("--plant", CHOICE)]],
     *[(("bench_hil",), o, v) for o, v in [
@@ -171,6 +187,9 @@ GUARDS = {
     "export": ["hil.export.read_log"],
     "bus-load": [],
     "netns": ["hil.netns.exec_inside"],
+    "check-signs": ["hil.check_signs._on_bus"],
+    "bench": ["hil.bench.push_sweep.run_push_sweep"],
+    "bench_tick": ["bench_tick.build"],
     "bench_core": ["bench_core.load_controller_params"],
     "bench_can": ["bench_can.bench_virtual", "bench_can.udp_inner"],
     "bench_hil": ["hil.netns.exec_inside", "bench_hil.spy_decode", "bench_hil.floor_probe"],
@@ -318,7 +337,9 @@ def test_every_option_has_rows(monkeypatch):
                        (("controller",), ["controller"]), (("cmd",), ["cmd"]),
                        (("console",), ["console"]), (("log",), ["log"]), (("spy",), ["spy"]),
                        (("plot",), ["plot"]), (("export",), ["export"]), (("bus-load",), ["bus-load"]),
-                       *[((b,), []) for b in ("bench_core", "bench_can", "bench_hil", "bench_push")]]:
+                       (("check-signs",), ["check-signs"]), (("bench",), ["bench"]),
+                       *[((b,), []) for b in ("bench_core", "bench_can", "bench_hil", "bench_push",
+                                              "bench_tick")]]:
         parser = _parser_of(path[0], argv, monkeypatch)
         found |= set(_options(parser, () if path == ("hil",) else path))
     covered = {(p, o) for p, o, _ in ROWS} | {(p, n) for p, n, _, _ in POSITIONAL}

@@ -1,6 +1,9 @@
 """`hil bench`: sweeps over the direct-mode scenarios, in parallel, resumable.
 
     hil bench push [--quick] [-o results.json] [--csv t.csv] [--png map.png] [--jobs N | --cluster tcp://HOST:8786]
+    hil bench ablation [--quick] [--variants a,b] [-o ablation.json] [--csv ..] [--png ..]   # the ladder
+    hil bench terrain [--quick] [--seeds N] [-o r.json] [--csv t.csv] [--png c.png] [--jobs N | --cluster ...]
+    hil bench report RESULTS.json|DIR ... [--check]     # regenerate docs/RESULTS.md's benchmark part
 
 `push`: for each direction (forward, backward, outward = towards the swing foot's side,
 inward) and phase of the gait (single support 0.05..0.95, double support), the largest
@@ -89,6 +92,10 @@ def build_parser() -> ArgParser:
     p.add_argument("--csv", type=out_path_arg(".csv"), default=None, help="write the table as CSV")
     p.add_argument("--png", type=out_path_arg(IMAGE_SUFFIXES), default=None, help="write the heat map")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (the per-cell lines stay)")
+    from hil.bench import ablation_cli, report_cli, terrain_cli
+    ablation_cli.add_parser(sub)
+    terrain_cli.add_parser(sub)
+    report_cli.add_parser(sub)
     return ap
 
 
@@ -179,6 +186,15 @@ def _push(a, ap: ArgParser) -> int:
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     a = ap.parse_args(argv)
+    if a.what == "ablation":
+        from hil.bench import ablation_cli
+        return ablation_cli.run(a, ap)
+    if a.what == "terrain":
+        from hil.bench import terrain_cli
+        return terrain_cli.run(a, ap)
+    if a.what == "report":
+        from hil.bench import report_cli
+        return report_cli.run(a, ap)
     return _push(a, ap)
 
 

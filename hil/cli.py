@@ -82,6 +82,15 @@ def build_parser() -> argparse.ArgumentParser:
     te.add_argument("--step-length", type=float_arg(-STEP_LENGTH_M, STEP_LENGTH_M, "m"), default=0.15)
     _ablation(te)
     _common(te)
+    # blind terrain (sim_target.terrain.blind_terrain): the controller is not told about it
+    sd = sc.add_parser("step-down", help="walk straight ahead off an unexpected step-down")
+    sd.add_argument("--height", type=float_arg(0.0, 0.3, "m", lo_open=True), required=True)
+    ho = sc.add_parser("hole", help="walk straight ahead over an unexpected 10 cm gap")
+    for p in (sd, ho):
+        p.add_argument("--steps", type=int_arg(1, 1000), default=10)
+        p.add_argument("--step-length", type=float_arg(0.0, STEP_LENGTH_M, "m"), default=0.15)
+        _ablation(p)
+        _common(p)
 
     idf = sub.add_parser("identify", help="system identification").add_subparsers(dest="what", required=True)
     cm = idf.add_parser("com-model", help="fit eq. 8 to a sinusoidal COM excitation")
@@ -268,6 +277,8 @@ def _scenario(a) -> int:
         res = S.run_walk(a.steps, a.step_length, a.step_width, a.step_time, opts)
     elif a.scenario == "push":
         res = S.run_push(a.direction, a.impulse, a.push_duration, a.phase, a.inward, a.steps, opts)
+    elif a.scenario in ("step-down", "hole"):
+        res = S.run_blind(a.scenario, getattr(a, "height", 0.0), a.steps, a.step_length, opts)
     else:
         res = S.run_terrain(a.block_height, a.steps, a.step_length, opts)
     d = res.to_json()

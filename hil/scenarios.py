@@ -98,7 +98,8 @@ def controller_params(opts: ScenarioOptions) -> ControllerParams:
 class Run:
     """One direct-mode run with its bookkeeping (fall detection, CP error, trace)."""
 
-    def __init__(self, name: str, opts: ScenarioOptions, blocks=None, params: ControllerParams | None = None):
+    def __init__(self, name: str, opts: ScenarioOptions, blocks=None, params: ControllerParams | None = None,
+                 floor_z: float = 0.0):
         if not (0.0 <= opts.payload_kg <= 40.0) or not math.isfinite(opts.payload_kg):
             raise ValueError(f"--payload-kg must be in [0, 40] kg, got {opts.payload_kg}")
         if not (0.0 <= opts.noise_scale <= 10.0) or not math.isfinite(opts.noise_scale):
@@ -109,7 +110,7 @@ class Run:
         from sim_target.robot_sim import RobotSim
         from sim_target.sensor_model import NoiseParams, SensorModel
         self.sim = RobotSim(payload_kg=opts.payload_kg, blocks=blocks, com_height=self.p.com_height,
-                            step_width=self.p.gait.step_width)
+                            step_width=self.p.gait.step_width, floor_z=floor_z)
         self.ctrl = WalkingController(self.p)
         model = SensorModel(NoiseParams(), opts.noise_scale, opts.seed)
         self.log: ScenarioLog | None = None
@@ -187,7 +188,7 @@ class Run:
                              float(g.com[0] - self.x0), self.max_cp_err, round(time.time() - wall0, 3),
                              extra or {}, self.reason, self.trace, self.push_times)
         if self.opts.plot:
-            plot_result(res, self.opts.plot)
+            plot_result(res, self.opts.plot, seed=self.opts.seed, ablation=self.opts.ablation)
         return res
 
 
@@ -257,12 +258,20 @@ class ScenarioLog:
             self._log = None
 
 
-def plot_result(res: ScenarioResult, path: str) -> None:
-    from hil.plot import Fig8Series, plot_fig8
+def plot_result(res: ScenarioResult, path: str, seed: int | None = None, ablation: str | None = None) -> None:
+    """The run's Fig. 8, from 1 s before to 3 s after its first push (hil.plot.default_window),
+    its parameters in the title."""
+    from hil.plot import Fig8Series, default_window, plot_fig8, run_title
     if not res.trace:
         return
     s = Fig8Series.from_telemetry(res.trace, push_times=res.push_times)
-    title = f"{res.scenario}: survived={res.survived}"
+    s = s.window(*default_window(s))
+    e = res.extra
+    support = e.get("support", "single" if "phase" in e else None)   # run_push: single unless said
+    title = run_title({"scenario": res.scenario, "direction": e.get("direction"), "impulse_ns": e.get("impulse_ns")
+                       or None, "support": support, "phase": e.get("phase"),
+                       "block_height_m": e.get("block_height_m"), "drop_m": e.get("drop_m"),
+                       "seed": seed, "ablation": ablation or e.get("ablation"), "survived": res.survived})
     plot_fig8(s, path, title=title)
 
 
@@ -294,12 +303,13 @@ def run_stand(duration: float, push_impulse: float = 0.0, push_direction: str = 
 
 
 def run_walk(steps: int, step_length: float = 0.0, step_width: float | None = None, step_time: float | None = None,
-             opts: ScenarioOptions | None = None, blocks=None, name: str = "walk") -> ScenarioResult:
+             opts: ScenarioOptions | None = None, blocks=None, name: str = "walk",
+             floor_z: float = 0.0) -> ScenarioResult:
     opts = opts or ScenarioOptions()
     p = controller_params(opts)
     _check_walk(p, steps, step_length, step_width, step_time)
     wall0 = time.time()
-    r = Run(name, opts, blocks=blocks, params=p)
+    r = Run(name, opts, blocks=blocks, params=p, floor_z=floor_z)
     st = step_time or p.gait.step_time
     intent = OperatorIntent(Gait.WALK, steps, step_length, step_width, step_time)
     r.run(_walk_duration(p, steps, st), lambda t: intent)
@@ -314,8 +324,38 @@ def run_terrain(block_height: float, steps: int, step_length: float = 0.15, opts
     from sim_target.terrain import TerrainParams, random_blocks
     tp = TerrainParams(block_height=block_height, x_end=max(1.0, steps * step_length + 0.3))
     blocks = random_blocks(tp, opts.seed)
-    res = run_walk(steps, step_length, opts=opts, blocks=blocks, name="terrain")
+    res = run_walk(steps, step_length, opts=_plot_later(opts), blocks=blocks, name="terrain")
     res.extra.update({"block_height_m": block_height, "blocks": len(blocks)})
+    if opts.plot:
+        plot_result(res, opts.plot, seed=opts.seed, ablation=opts.ablation)
+    return res
+
+
+def blind_geometry() -> dict:
+    """sim_target.terrain's blind-terrain sizes (m), for hil.bench.terrain's grid, limits and table."""
+    from sim_target import terrain as t
+    return {"edge_x_min": t.EDGE_X_MIN, "hole_width": t.HOLE_WIDTH, "hole_depth": t.HOLE_DEPTH, "max_drop": t.MAX_DROP}
+
+
+def _plot_later(opts: ScenarioOptions) -> ScenarioOptions:
+    """The options of an inner run_walk whose caller plots once its result's extra is complete."""
+    return dataclasses.replace(opts, plot=None, record=opts.record or bool(opts.plot))
+
+
+def run_blind(kind: str, height: float, steps: int = 10, step_length: float = 0.15,
+              opts: ScenarioOptions | None = None) -> ScenarioResult:
+    """Walking straight ahead onto a step-down of `height` m or over a hole
+    (sim_target.terrain.blind_terrain: where and how wide), which the controller is not
+    told about; the edge's position comes from the seed."""
+    opts = opts or ScenarioOptions()
+    from sim_target.terrain import blind_terrain
+    bt = blind_terrain(kind, height, opts.seed, step_length)
+    res = run_walk(steps, step_length, opts=_plot_later(opts), blocks=list(bt.blocks), name=kind,
+                   floor_z=bt.floor_z)
+    res.extra.update({"kind": kind, "drop_m": bt.drop, "edge_x_m": bt.edge_x, "gap_m": bt.gap,
+                      "ablation": opts.ablation})
+    if opts.plot:
+        plot_result(res, opts.plot, seed=opts.seed, ablation=opts.ablation)
     return res
 
 

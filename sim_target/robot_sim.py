@@ -18,7 +18,7 @@ from robot.kinematics import LegKinematics
 from robot.types import JOINT_NAMES, ImuData, JointCommands, JointMode, SensorData, Wrench
 
 from .motor_driver import MotorDriverBank
-from .terrain import Block, blocks_mjcf
+from .terrain import Block, blocks_mjcf, floor_at
 
 SOLE_GEOMS = ("l_sole_geom", "r_sole_geom")
 PAYLOAD_MAX_KG = 40.0
@@ -41,10 +41,13 @@ class GroundTruth:
 
 class RobotSim:
     def __init__(self, model_path: str = MODEL_PATH, payload_kg: float = 0.0, blocks: list[Block] | None = None,
-                 com_height: float = 0.90, step_width: float = 0.2, damping_kd: float = 5.0):
+                 com_height: float = 0.90, step_width: float = 0.2, damping_kd: float = 5.0,
+                 floor_z: float = 0.0):
         if not (0.0 <= payload_kg <= PAYLOAD_MAX_KG):
             raise ValueError(f"payload_kg must be in [0, {PAYLOAD_MAX_KG:g}] kg, got {payload_kg}")
         xml = open(model_path).read()
+        if floor_z:                     # a lower floor (a step-down: sim_target.terrain)
+            xml = floor_at(xml, floor_z)
         if blocks:
             xml = xml.replace("<!-- terrain -->", "")
             i = xml.index("</worldbody>")

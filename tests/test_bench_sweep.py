@@ -109,7 +109,7 @@ def test_json_and_csv_shape(tmp_path, calls, capsys):
     (["push", "--rate-hz", "10"], "--rate-hz"),
     (["push", "--resolution-ns", "4", "--start-ns", "2"], "--start-ns"),
     (["push", "--jobs", "0"], "--jobs"),
-    (["terrain"], "invalid choice"),
+    (["bogus"], "invalid choice"),
 ])
 def test_bad_options_exit_2(argv, message, capsys, calls):
     with pytest.raises(SystemExit) as e:

@@ -54,11 +54,16 @@ TOOLS: dict[tuple[str, ...], tuple[list[str], list[str], list[str]]] = {
     ("scenario", "walk"): (["scenario", "walk"], [], WALK_REQ),
     ("scenario", "push"): (["scenario", "push"], [], PUSH_REQ),
     ("scenario", "terrain"): (["scenario", "terrain"], [], TERRAIN_REQ),
+    ("scenario", "step-down"): (["scenario", "step-down"], [], ["--height", "0.05"]),
+    ("scenario", "hole"): (["scenario", "hole"], [], []),
     ("identify", "com-model"): (["identify", "com-model"], [], []),
     ("run",): (["run"], [], []),
     ("sim",): (["sim"], [], []),
     ("check-signs",): (["check-signs"], [], []),
     ("bench", "push"): (["bench", "push"], [], []),
+    ("bench", "ablation"): (["bench", "ablation"], [], []),
+    ("bench", "report"): (["bench", "report"], [], []),
+    ("bench", "terrain"): (["bench", "terrain"], [], []),
     ("bench_tick",): ([], [], []),
     ("controller",): (["controller"], [], []),
     ("cmd",): (["cmd"], ["stand"], []),
@@ -91,6 +96,11 @@ ROWS: list[tuple[tuple[str, ...], str, tuple[str, ...]]] = [
     *[(("scenario", "terrain"), o, v) for o, v in [
         ("--block-height", NUM + ("0",)), ("--steps", INT), ("--step-length", NUM),
         ("--ablation", CHOICE), *COMMON]],
+    *[(("scenario", "step-down"), o, v) for o, v in [
+        ("--height", NUM + ("0", "0.5")), ("--steps", INT), ("--step-length", NUM),
+        ("--ablation", CHOICE), *COMMON]],
+    *[(("scenario", "hole"), o, v) for o, v in [
+        ("--steps", INT), ("--step-length", NUM), ("--ablation", CHOICE), *COMMON]],
     *[(("identify", "com-model"), o, v) for o, v in [
         ("--amplitude", NUM), ("--freqs", NUM + ("0.3,,1", "0.3,x"))]],
     *[(("run",), o, v) for o, v in [
@@ -140,6 +150,20 @@ ROWS: list[tuple[tuple[str, ...], str, tuple[str, ...]]] = [
         ("--single-phases", NUM + ("0.5,x", "1.5")), ("--double-phases", NUM + ("-0.5",)),
         ("--jobs", INT), ("--cluster", URL + ("tcp://",)), ("--output", FILE_OUT + ("out.txt",)),
         ("--csv", FILE_OUT), ("--png", IMAGE_OUT)]],
+    *[(("bench", "ablation"), o, v) for o, v in [
+        ("--variants", CHOICE + ("cpt-only,x",)), ("--payload-kg", NUM), ("--noise-scale", NUM),
+        ("--seeds", INT), ("--rate-hz", NUM), ("--transport", CHOICE), ("--resolution-ns", NUM),
+        ("--start-ns", NUM), ("--steps", INT), ("--directions", CHOICE), ("--forms", CHOICE),
+        ("--single-phases", NUM), ("--double-phases", NUM), ("--jobs", INT),
+        ("--cluster", URL), ("--output", FILE_OUT + ("out.txt",)), ("--csv", FILE_OUT),
+        ("--png", IMAGE_OUT)]],
+    *[(("bench", "terrain"), o, v) for o, v in [
+        ("--seeds", INT), ("--block-heights", NUM + ("0.02,x", "0.2")), ("--step-downs", NUM + ("0.5",)),
+        ("--variants", CHOICE + ("adjustors,x",)), ("--noise-scale", NUM), ("--payload-kg", NUM),
+        ("--jobs", INT), ("--cluster", URL), ("--output", FILE_OUT + ("out.txt",)),
+        ("--csv", FILE_OUT), ("--png", IMAGE_OUT)]],
+    *[(("bench", "report"), o, v) for o, v in [
+        ("--results-md", FILE_OUT), ("--figures", DIR)]],
     *[(("bench_tick",), o, v) for o, v in [
         ("--seconds", NUM), ("--rate-hz", NUM), ("--cprofile", FILE_OUT)]],
     (("bench_core",), "--ticks", INT),
@@ -155,7 +179,8 @@ ROWS: list[tuple[tuple[str, ...], str, tuple[str, ...]]] = [
 # positional arguments: the value replaces the whole argument
 POSITIONAL = [(("plot",), "logfile", ["plot"], FILE_IN),
               (("export",), "logfile", ["export", "--csv", "{DIR}"], FILE_IN),
-              (("bench_push",), "what", [], CHOICE)]
+              (("bench_push",), "what", [], CHOICE),
+              (("bench", "report"), "paths", ["bench", "report"], ("/nonexistent/x.json", ""))]
 # checks across options (each value alone is in range)
 CROSS = [(("run",), ["run", "--steps", "5", "--push-after-steps", "7"], "--push-after-steps"),
          (("plot",), ["plot", "{LOG}", "--t0", "5", "--t1", "1"], "--t1"),
@@ -188,7 +213,9 @@ GUARDS = {
     "bus-load": [],
     "netns": ["hil.netns.exec_inside"],
     "check-signs": ["hil.check_signs._on_bus"],
-    "bench": ["hil.bench.push_sweep.run_push_sweep"],
+    "bench": ["hil.bench.push_sweep.run_push_sweep", "hil.bench.ablation_sweep.run_ablation_sweep",
+              "hil.bench.terrain.run_terrain_sweep",
+              "hil.bench.report.generate"],
     "bench_tick": ["bench_tick.build"],
     "bench_core": ["bench_core.load_controller_params"],
     "bench_can": ["bench_can.bench_virtual", "bench_can.udp_inner"],

@@ -5,8 +5,9 @@ import lcm
 import numpy as np
 import pytest
 
-from robot.types import Telemetry
-from hil.plot import Fig8Series, main, plot_fig8, series_from_log
+from robot.types import SUPPORT_DOUBLE, SUPPORT_LEFT, SUPPORT_RIGHT, Telemetry
+from hil.plot import (Fig8Series, default_window, fig8_figure, log_title, main, plot_fig8, run_title,
+                      series_from_log, support_spans)
 from lcmtypes import channels, codec
 from lcmtypes.messages import PushParams, SimCommand, SimCommandKind
 
@@ -24,7 +25,9 @@ def walking_in_place(n: int = 400, dt: float = 0.01, push_t: float = 2.0) -> lis
         raw = np.array([0.0, y_sup + 2.5 * push])
         czmp = np.array([0.0, np.clip(raw[1], y_sup - 0.07, y_sup + 0.07)])
         cp = np.array([0.0, 0.6 * y_sup * np.sin(np.pi * (t % 0.8) / 0.8) + push])
-        out.append(Telemetry(t=t, cp=cp, cp_ref=0.8 * cp, czmp_raw=raw, czmp=czmp, zmp=czmp,
+        # 0.8 s steps: double support for the first 0.2 s, then a left stance / right stance
+        support = SUPPORT_DOUBLE if (t % 0.8) < 0.2 else (SUPPORT_LEFT if k % 2 == 0 else SUPPORT_RIGHT)
+        out.append(Telemetry(t=t, support=support, cp=cp, cp_ref=0.8 * cp, czmp_raw=raw, czmp=czmp, zmp=czmp,
                              dp_czmp=czmp - raw, delta_xi_eos=np.array([0.0, 0.5 * push]),
                              delta_t=-0.5 * push, foot_l=np.array([0.0, 0.1, 0.0]),
                              foot_r=np.array([0.0, -0.1, 0.0]),
@@ -43,6 +46,7 @@ def assert_png(path, min_bytes=20_000):
 
 
 def write_log(path, samples, push_at_index=None):
+    """Telemetry, and a 30 Ns push to the left over 0.1 s at `push_at_index`."""
     log = lcm.EventLog(str(path), "w", overwrite=True)
     t0 = 1_700_000_000_000_000
     for i, s in enumerate(samples):
@@ -71,6 +75,59 @@ def test_window():
     w = s.window(1.0, 2.5)
     assert w.t[0] >= 1.0 and w.t[-1] <= 2.5 and len(w) == 151
     assert list(w.push_times) == [2.0] and len(s.window(3.0).push_times) == 0
+    np.testing.assert_array_equal(w.support, s.support[100:251])
+
+
+def test_support_from_telemetry_and_its_single_support_spans():
+    s = Fig8Series.from_telemetry(walking_in_place(160))
+    assert s.support.dtype.kind == "i" and set(s.support) == {SUPPORT_DOUBLE, SUPPORT_LEFT, SUPPORT_RIGHT}
+    spans = support_spans(s.t, s.support)
+    # left stance first (right foot swings), from 0.2 s to the next double support at 0.8 s
+    assert [sw for _, _, sw in spans] == ["right", "left"]
+    assert spans[0][:2] == pytest.approx((0.2, 0.8), abs=0.011) and spans[1][:2] == pytest.approx((1.0, 1.59), abs=0.011)
+    assert support_spans(s.t, None) == []
+    with pytest.raises(ValueError, match="Fig8Series.support"):
+        Fig8Series(**{**s.__dict__, "support": np.zeros(3)})
+
+
+def test_default_window_is_around_the_first_push_or_the_whole_run():
+    s = Fig8Series.from_telemetry(walking_in_place(800), push_times=[2.5, 6.0])
+    assert default_window(s) == pytest.approx((1.5, 5.5))
+    w = s.window(*default_window(s))
+    assert w.t[0] == pytest.approx(1.5) and w.t[-1] == pytest.approx(5.5) and list(w.push_times) == [2.5]
+    early = Fig8Series.from_telemetry(walking_in_place(800), push_times=[0.3])
+    assert default_window(early) == pytest.approx((0.0, 3.3))     # clipped to the run
+    assert default_window(Fig8Series.from_telemetry(walking_in_place(50))) == (None, None)
+
+
+def test_run_title_names_the_parameters_given():
+    t = run_title({"scenario": "push", "direction": "left", "impulse_ns": 30.0, "support": "single",
+                   "phase": 0.5, "seed": 3, "ablation": "none", "survived": False})
+    assert t == "push, direction left, 30 Ns, single support, phase 0.5, seed 3, survived=False"
+    assert run_title({"scenario": "walk", "phase": None, "survived": True}) == "walk, survived=True"
+    assert "ablation no-adjustors" in run_title({"ablation": "no-adjustors"})
+
+
+def test_figure_layout_legend_off_the_data_and_aligned_time_axes():
+    s = Fig8Series.from_telemetry(walking_in_place(), push_times=[2.0])
+    fig = fig8_figure(s, title="push, direction left, 30 Ns")
+    fig.canvas.draw()
+    axes = fig.axes
+    assert len(axes) == 8 and fig._suptitle.get_text() == "push, direction left, 30 Ns"
+    assert all(a.get_legend() is None for a in axes) and len(fig.legends) == 1
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert "push" in labels and "single support, left foot swings" in labels
+    top_l, top_r, dt, sup = axes[0], axes[1], axes[-2], axes[-1]
+    assert dt.get_ylabel() == "Δt [s]" and sup.get_ylabel() == "swing foot"
+    for a, ref in ((dt, top_l), (sup, top_r)):          # one column each, as wide as the panels above
+        pa, pr = a.get_position(), ref.get_position()
+        assert pa.x0 == pytest.approx(pr.x0, abs=0.01) and pa.width == pytest.approx(pr.width, abs=0.01)
+        assert a.get_xlim() == pytest.approx(top_l.get_xlim())
+    legend_box = fig.legends[0].get_window_extent()
+    for a in axes:                                      # the legend covers no panel
+        assert not legend_box.overlaps(a.get_window_extent())
+    swing_text = [t.get_text() for t in top_l.texts]
+    assert "L swing" in swing_text and "R swing" in swing_text
 
 
 def test_plot_fig8_writes_a_readable_png(tmp_path):
@@ -94,6 +151,9 @@ def test_series_from_log_reads_telemetry_and_push_markers(tmp_path):
     np.testing.assert_allclose(s.dp_czmp, [x.dp_czmp for x in samples])
     np.testing.assert_allclose(s.foot_l_des, [x.foot_l_des for x in samples])
     assert s.push_times == pytest.approx([2.0], abs=1e-5)
+    assert s.push_params == [(30.0, "left", pytest.approx(0.1))]
+    np.testing.assert_array_equal(s.support, [x.support for x in samples])
+    assert log_title("run.lcmlog", s) == "Fig. 8: run.lcmlog: direction left, 30 Ns, over 0.1 s, at 2.00 s"
     assert len(series_from_log(log, channel=channels.TELEMETRY)) == 300
     with pytest.raises(ValueError, match="no controller_telemetry_t"):
         series_from_log(log, channel="NOPE")
@@ -107,6 +167,15 @@ def test_cli(tmp_path, capsys):
     assert_png(out)
     msg = capsys.readouterr().out
     assert "250 samples" in msg and "1 push(es)" in msg
+    # by default: 1 s before the push to 3 s after it, clipped to the log's end (the push
+    # is logged 1 us after the sample at 2.0 s, so the window starts just after 1.0 s)
+    assert main([str(log), "-o", str(out)]) == 0
+    msg = capsys.readouterr().out
+    assert "199 samples, t = 1.010 .. 2.990 s" in msg and "1 push(es)" in msg
+    nopush = tmp_path / "nopush.lcmlog"
+    write_log(nopush, walking_in_place(300))
+    assert main([str(nopush), "-o", str(out)]) == 0
+    assert "300 samples" in capsys.readouterr().out
 
 
 def test_cli_errors(tmp_path, capsys):

@@ -36,6 +36,7 @@ from robot.types import (ANKLE_INDEX, JOINT_NAMES, N_JOINTS, SUPPORT_DOUBLE, SUP
 
 from .ankle_control import AnkleControl, ankles_and_forces
 from .com_input_model import ComInputModel
+from .cp_trajectory import PlannedCpTrajectory
 from .cps import CapturePointEndOfStepController
 from .cpt import CapturePointTracking
 from .estimator import Estimate, StateEstimator
@@ -79,7 +80,9 @@ class WalkingController:
         self.kin = kinematics or LegKinematics(params.robot_model)
         self.mass = self.kin.mass               # kg
         self.w = omega(params.com_height)       # 1/s, LIP natural frequency (eq. 1)
-        self.cps = CapturePointEndOfStepController(self.w, self.dt, params.dT_min)
+        # the pattern: the CPS, or (ablation, cps_pattern off) the plan's own CP trajectory
+        self.cps = (CapturePointEndOfStepController(self.w, self.dt, params.dT_min) if params.cps_pattern
+                    else PlannedCpTrajectory(self.w, self.dt))
         self.cpt = CapturePointTracking(self.w, params.dT_cpt)
         self.zmpc = ZmpController(self.w, params.kf, self.mass)
         self.cim = ComInputModel(params.com_k_per_m, params.com_c_per_m, self.dt)
@@ -134,7 +137,7 @@ class WalkingController:
         self.cps.reset(est.com[:2], (0.0, 0.0))
         self.cim.reset(est.com[:2])
         self._delay.clear()
-        out = self.cps.step(self.plan.segments[0].xi_eos, math.inf)
+        out = self._pattern_step(self.plan.segments[0], math.inf)
         for _ in range(self.n_delay + 1):
             self._delay.append(out)
         pelvis = np.array(feet[0]) - kin.foot_pos[0]
@@ -234,10 +237,17 @@ class WalkingController:
         tau = tick.t + self.p.dT_cpt
         kc = self.plan.index_at(tau, tick.k)
         sc = self.plan.segments[kc]
-        out = self.cps.step(sc.xi_eos, sc.t_end - tau)
+        out = self._pattern_step(sc, sc.t_end - tau)
         self._delay.append(out)
         tick.ref = self._delay[0]
         tick.czmp_raw = self.cpt.czmp(out.cp, tick.est.cp)
+
+    def _pattern_step(self, sc: Segment, t_remaining: float):
+        """The pattern's output for segment `sc`, `t_remaining` s before its end: the CPS
+        (eq. 5, 6), or with `cps_pattern` off the plan's CP trajectory (cp_trajectory.py)."""
+        if self.p.cps_pattern:
+            return self.cps.step(sc.xi_eos, t_remaining)
+        return self.cps.step(sc.xi_eos, t_remaining, sc.zmp)
 
     def _projection_and_adjustors(self, tick: Tick) -> None:
         """The cZMP projected on the support polygon (dP_cZMP); in single support the
@@ -380,7 +390,7 @@ class WalkingController:
         for i in range(self.n_delay + 1):
             tau = t + i * self.dt
             sc = plan.segments[plan.index_at(tau, self.k)]
-            out = self.cps.step(sc.xi_eos, sc.t_end - tau)
+            out = self._pattern_step(sc, sc.t_end - tau)
             self._delay.append(out)
         return True
 

@@ -63,6 +63,8 @@ class ControllerParams:
     touchdown_blend_vz: float = 0.15    # m/s, mean rate of the vertical part of that blend (0 = no limit)
     landing_tilt: float = 0.05          # rad, sole tilt beyond which its CoP is kept central
     landing_cop_range: float = 0.035    # m, half-range of that CoP across the contact line
+    cps_pattern: bool = True            # false (ablation): CPT tracks the plan's CP trajectory, no CPS
+    touchdown_travel_rule: bool = True  # false (ablation): a travelling swing foot's contact lands it
     use_step_time: bool = True
     use_step_position: bool = True
     gait: GaitParams = field(default_factory=GaitParams)

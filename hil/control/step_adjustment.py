@@ -22,6 +22,8 @@ push, while the exact solve is the quantity the increments approximate (and redu
 eq. 14/18 for small dP, which the tests check). The results are held while the cZMP
 is inside the polygon (dP = 0 => no further change, as the integrals), reset at step start,
 and frozen `freeze_s` before touchdown.
+`adjust.position_first` (an ablation of that priority, `hil bench ablation`) swaps 1 and 2:
+the landing position at the planned time first, the step time for what the clamp left.
 """
 from __future__ import annotations
 
@@ -72,6 +74,7 @@ class AdjustorLimits:
     freeze_s: float = 0.02            # s before touchdown
     swing_speed: float = 1.0          # m/s, mean horizontal speed the swing foot can still make
     divergent_only: bool = True       # act only on a projection against the CP's divergence
+    position_first: bool = False      # ablation: landing position first, step time for the rest
 
 
 @dataclass
@@ -114,26 +117,14 @@ class StepAdjustor:
             # CPT catches the CP up within the step. Only a projection against the
             # direction the CP diverges in (a push: (xi - P).dP < 0) moves the step.
             return None
+        if lim.position_first:
+            return self._position_first(xi, P, xi_eos_plan, dT_plan, dsp_time, ssp_elapsed, landing_plan, stance,
+                                        swing_is_left, dT_now)
         b = (xi_eos_plan[0] - P[0], xi_eos_plan[1] - P[1])
         dT = dT_plan
         if self.use_time:
-            r_plan = dT_plan - dsp_time                    # remaining single support
-            r_lo = max(lim.min_step_time - dsp_time - ssp_elapsed, lim.min_remaining)
-            r_lo = min(r_lo, r_plan)                        # a short remainder is never shortened
-            if dT_now is not None:
-                # ... nor is one the adjustor already shortened lengthened by the minimum:
-                # `min_remaining` counted from every tick anew moved the touchdown of a
-                # shortened step later by a tick every tick while an outward push's CP ran
-                # away (docs/RESULTS.md, "step time adjustor")
-                r_lo = min(r_lo, dT_now - dsp_time)
-            r_hi = r_plan + lim.max_delay
-            n2 = a[0] * a[0] + a[1] * a[1]
-            ab = a[0] * b[0] + a[1] * b[1]
-            if n2 > 1e-12 and ab > 0:
-                r = math.log(ab / n2) / w - dsp_time       # minimiser of |e^{w dT} a - b|
-            else:
-                r = r_lo if ab <= 0 else r_plan
-            r = min(r_hi, max(r_lo, r))
+            r_lo, r_plan, r_hi = self._time_range(dT_plan, dsp_time, ssp_elapsed, dT_now)
+            r = self._best_time(a, b, r_lo, r_plan, r_hi, dsp_time)
             if swing_pos is not None and self.use_position:
                 r = self._reachable_time(r, r_lo, r_hi, xi, P, xi_eos_plan, dsp_time, landing_plan, stance,
                                          swing_is_left, swing_pos)
@@ -144,6 +135,54 @@ class StepAdjustor:
             want = (landing_plan[0] + pred[0] - xi_eos_plan[0], landing_plan[1] + pred[1] - xi_eos_plan[1])
             got = self.clamp_landing(want, stance, swing_is_left)
             d_xi = (got[0] - landing_plan[0], got[1] - landing_plan[1])
+        return Adjustment(dT - dT_plan, d_xi)
+
+    def _time_range(self, dT_plan: float, dsp_time: float, ssp_elapsed: float,
+                    dT_now: float | None) -> tuple[float, float, float]:
+        """(shortest, planned, longest) remaining single support the step time may take."""
+        lim = self.lim
+        r_plan = dT_plan - dsp_time                    # remaining single support
+        r_lo = max(lim.min_step_time - dsp_time - ssp_elapsed, lim.min_remaining)
+        r_lo = min(r_lo, r_plan)                        # a short remainder is never shortened
+        if dT_now is not None:
+            # ... nor is one the adjustor already shortened lengthened by the minimum:
+            # `min_remaining` counted from every tick anew moved the touchdown of a
+            # shortened step later by a tick every tick while an outward push's CP ran
+            # away (docs/RESULTS.md, "step time adjustor")
+            r_lo = min(r_lo, dT_now - dsp_time)
+        return r_lo, r_plan, r_plan + lim.max_delay
+
+    def _best_time(self, a: Point, b: Point, r_lo: float, r_plan: float, r_hi: float, dsp_time: float) -> float:
+        """The remaining single support in [r_lo, r_hi] minimising |e^{w dT} a - b|
+        (eq. 13 with the ZMP at the projected cZMP: a = xi - P, b = the wanted xi_eos - P)."""
+        w = self.w
+        n2 = a[0] * a[0] + a[1] * a[1]
+        ab = a[0] * b[0] + a[1] * b[1]
+        if n2 > 1e-12 and ab > 0:
+            r = math.log(ab / n2) / w - dsp_time       # minimiser of |e^{w dT} a - b|
+        else:
+            r = r_lo if ab <= 0 else r_plan
+        return min(r_hi, max(r_lo, r))
+
+    def _position_first(self, xi, P, xi_eos_plan, dT_plan, dsp_time, ssp_elapsed, landing_plan, stance,
+                        swing_is_left, dT_now) -> Adjustment:
+        """The other priority of IV-D (adjust.position_first, an ablation): the landing
+        position first (eq. 13 at the planned time, clamped to the foot's range), the step
+        time only for what the clamp left: the remaining time whose xi_eos (eq. 13) is
+        nearest the planned one moved by the landing change. No swing-reach rule (that
+        refines the time-first choice)."""
+        d_xi, rest = (0.0, 0.0), True
+        if self.use_position:
+            pred = xi_eos_from(xi, P, self.w, dT_plan)
+            want = (landing_plan[0] + pred[0] - xi_eos_plan[0], landing_plan[1] + pred[1] - xi_eos_plan[1])
+            got = self.clamp_landing(want, stance, swing_is_left)
+            d_xi, rest = (got[0] - landing_plan[0], got[1] - landing_plan[1]), got != want
+        dT = dT_plan
+        if self.use_time and rest:
+            a = (xi[0] - P[0], xi[1] - P[1])
+            b = (xi_eos_plan[0] + d_xi[0] - P[0], xi_eos_plan[1] + d_xi[1] - P[1])
+            r_lo, r_plan, r_hi = self._time_range(dT_plan, dsp_time, ssp_elapsed, dT_now)
+            dT = self._best_time(a, b, r_lo, r_plan, r_hi, dsp_time) + dsp_time
         return Adjustment(dT - dT_plan, d_xi)
 
     def _landing_for(self, r: float, xi, P, xi_eos_plan, dsp_time, landing_plan, stance, swing_is_left) -> Point:

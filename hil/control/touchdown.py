@@ -33,7 +33,9 @@ Vec3 = tuple[float, float, float]
 def travelling(p: ControllerParams, seg: Segment, est: Estimate, foot_cmd) -> bool:
     """The swing foot of `seg`, commanded at `foot_cmd` (x, y, z, m), is still on its way
     to a landing point more than `landing_travel_m` away while the stance foot carries the
-    body (see the module docstring)."""
+    body (see the module docstring). Never with `touchdown_travel_rule` off (ablation)."""
+    if not p.touchdown_travel_rule:
+        return False
     sw = seg.swing
     dx, dy = seg.target[0] - foot_cmd[0], seg.target[1] - foot_cmd[1]
     fz0, fz1 = max(0.0, est.fz[0]), max(0.0, est.fz[1])

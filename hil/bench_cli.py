@@ -54,14 +54,10 @@ def _cluster(s: str) -> str:
         raise argparse.ArgumentTypeError(str(e).removeprefix("--cluster ")) from None
 
 
-def build_parser() -> ArgParser:
+def grid_options(p) -> None:
+    """The options of `hil bench push`'s grid and runs (also `hil bench ablation`'s): the
+    push, the replicas, the grid, where the cells run, the results file (not --csv/--png)."""
     from hil.bench.grid import DIRECTIONS, FORMS
-    ap = ArgParser(prog="hil bench", description="Sweeps of direct-mode scenarios (see `hil bench push -h`).")
-    sub = ap.add_subparsers(dest="what", required=True)
-    p = sub.add_parser("push", help="the push-recovery envelope against the LIP capturability bound",
-                       description="The largest survived push per direction and gait phase (bisection), "
-                                   "beside the LIP capturability bounds. Direct mode has no added-latency "
-                                   "knob, so there is no --latency-ticks.")
     p.add_argument("--quick", action="store_true",
                    help=f"a coarse grid: mid single and mid double support, {QUICK['seeds']} seed, "
                         f"{QUICK['resolution_ns']:g} Ns resolution, {QUICK['steps']} steps, from {QUICK['start_ns']:g} Ns")
@@ -89,6 +85,16 @@ def build_parser() -> ArgParser:
                    help="run on a Dask distributed scheduler, tcp://HOST:PORT (instead of --jobs)")
     p.add_argument("-o", "--output", type=out_path_arg(".json"), default=None,
                    help="results JSON (resumable: cells in it are not run again)")
+
+
+def build_parser() -> ArgParser:
+    ap = ArgParser(prog="hil bench", description="Sweeps of direct-mode scenarios (see `hil bench push -h`).")
+    sub = ap.add_subparsers(dest="what", required=True)
+    p = sub.add_parser("push", help="the push-recovery envelope against the LIP capturability bound",
+                       description="The largest survived push per direction and gait phase (bisection), "
+                                   "beside the LIP capturability bounds. Direct mode has no added-latency "
+                                   "knob, so there is no --latency-ticks.")
+    grid_options(p)
     p.add_argument("--csv", type=out_path_arg(".csv"), default=None, help="write the table as CSV")
     p.add_argument("--png", type=out_path_arg(IMAGE_SUFFIXES), default=None, help="write the heat map")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (the per-cell lines stay)")

@@ -40,13 +40,11 @@ from __future__ import annotations
 
 import dataclasses
 import statistics
-import time
 from dataclasses import dataclass
 from typing import Callable
 
-from hil.bench.bisection import find_largest
-from hil.bench.grid import DIRECTIONS, FORMS, RUN_PUSH_ARGS, PushCell
-from hil.bench.push_cell import CellError, PushOptions, controller_params, total_mass
+from hil.bench.grid import DIRECTIONS, FORMS, PushCell
+from hil.bench.push_cell import PushOptions, controller_params
 
 KIND = "ablation"
 
@@ -144,33 +142,10 @@ def ablation_grid(variants, push_cells: list[PushCell]) -> list[AblationCell]:
 
 
 def run_ablation_cell(cell: AblationCell, o: PushOptions) -> dict:
-    """One cell in a worker: as push_cell.run_push_cell (bracket and bisection over the
-    noise seeds, every replica must survive) with the variant's parameters."""
-    from hil.scenarios import ScenarioOptions, run_push
-    wall0 = time.time()
-    params = variant_params(controller_params(o), cell.variant)
-    pc = cell.push
-    direction, inward = RUN_PUSH_ARGS[pc.direction]
-    runs: list[dict] = []
-
-    def survives(impulse: float) -> bool:
-        for seed in range(o.seeds):
-            opts = ScenarioOptions(seed=seed, payload_kg=o.payload_kg, noise_scale=o.noise_scale, params=params)
-            r = run_push(direction, impulse, push_duration=FORMS[pc.form], phase=pc.phase, inward=inward,
-                         steps=o.steps, opts=opts, support=pc.support)
-            if not r.extra["pushed"]:
-                raise CellError(f"{cell.key}: the push was never applied ({r.reason})")
-            runs.append({"impulse_ns": impulse, "seed": seed, "survived": r.survived, "reason": r.reason,
-                         "sim_time_s": r.sim_time_s, "steps_to_recover": r.extra["steps_to_recover"]})
-            if not r.survived:
-                return False
-        return True
-
-    s = find_largest(survives, o.start_ns, o.resolution_ns, o.cap_ns)
-    return {"key": cell.key, "variant": cell.variant, "cell": dataclasses.asdict(pc), "found_ns": s.found,
-            "found_mps": round(s.found / total_mass(o), 4), "first_failure_ns": s.first_failure,
-            "capped": s.capped, "trials": [[m, ok] for m, ok in s.trials], "runs": runs,
-            "wall_s": round(time.time() - wall0, 2)}
+    """One cell in a worker: push_cell.measure_cell with the variant's parameters."""
+    from hil.bench.push_cell import measure_cell
+    out = measure_cell(cell.push, o, variant_params(controller_params(o), cell.variant), cell.key)
+    return {"key": out.pop("key"), "variant": cell.variant, **out}
 
 
 # -- the ladder's rows --------------------------------------------------------------------

@@ -19,49 +19,19 @@ _COMMAND_FLAGS = ("quick", "variants", "payload_kg", "noise_scale", "seeds", "ra
 
 def add_parser(subparsers):
     """`ablation` under `hil bench`'s subparsers, with `hil bench push`'s grid options."""
-    import os
-
-    from robot.options import IMAGE_SUFFIXES, float_arg, int_arg, out_path_arg
+    from robot.options import IMAGE_SUFFIXES, out_path_arg
 
     from hil import bench_cli as b
     from hil.bench.ablation import VARIANTS
-    from hil.bench.grid import DIRECTIONS, FORMS
     p = subparsers.add_parser(
         "ablation", help="the ablation ladder: the envelope's median per direction for each controller variant",
         description="CPT only -> + CPS -> + landing position -> + step time -> + each rule beyond the paper, "
                     "and position-first against the paper's time-first priority; each row the median over "
                     "phases of `hil bench push`'s envelope, per direction. Rows are measured: a rung whose "
                     "median does not rise is reported as \"does not help\".")
-    q = b.QUICK
-    p.add_argument("--quick", action="store_true",
-                   help=f"a coarse grid: mid single and mid double support, {q['seeds']} seed, "
-                        f"{q['resolution_ns']:g} Ns resolution, {q['steps']} steps, from {q['start_ns']:g} Ns")
     p.add_argument("--variants", type=b._csv_of(VARIANTS), default=VARIANTS,
                    help="the rungs to measure (default all): " + ", ".join(VARIANTS))
-    p.add_argument("--payload-kg", type=float_arg(0.0, 40.0, "kg"), default=0.0)
-    p.add_argument("--noise-scale", type=float_arg(0.0, 10.0), default=1.0,
-                   help="sensor noise scale of every run (0 = none; then --seeds must be 1)")
-    p.add_argument("--seeds", type=int_arg(1, 100), default=None,
-                   help="replicas per magnitude over noise seeds 0..R-1, all must survive (default 3; quick 1)")
-    p.add_argument("--rate-hz", type=float_arg(50.0, 2000.0, "Hz"), default=None,
-                   help="control rate (default: config/controller.toml's rate_hz)")
-    p.add_argument("--transport", choices=("direct", "can"), default="direct")
-    p.add_argument("--resolution-ns", type=float_arg(0.5, 20.0, "Ns"), default=None,
-                   help="bisection resolution (default 1 Ns; quick 4)")
-    p.add_argument("--start-ns", type=float_arg(1.0, 200.0, "Ns"), default=None,
-                   help="first magnitude of each cell's bracket (default 16 Ns; quick 32)")
-    p.add_argument("--steps", type=int_arg(6, 200), default=None, help="steps walked per run (default 12; quick 6)")
-    p.add_argument("--directions", type=b._csv_of(DIRECTIONS), default=DIRECTIONS)
-    p.add_argument("--forms", type=b._csv_of(tuple(FORMS)), default=tuple(FORMS),
-                   help="impulse (over 0.1 s), velocity (velocity change over 50 ms)")
-    p.add_argument("--single-phases", type=b._phases, default=None,
-                   help="fractions of single support (default 0.05..0.95 in 0.1; quick 0.5)")
-    p.add_argument("--double-phases", type=b._phases, default=None, help="fractions of double support (default 0.5)")
-    p.add_argument("--jobs", type=int_arg(1, 256), default=os.cpu_count() or 1, help="local processes")
-    p.add_argument("--cluster", type=b._cluster, default=None,
-                   help="run on a Dask distributed scheduler, tcp://HOST:PORT (instead of --jobs)")
-    p.add_argument("-o", "--output", type=out_path_arg(".json"), default=None,
-                   help="results JSON (resumable: cells in it are not run again)")
+    b.grid_options(p)
     p.add_argument("--csv", type=out_path_arg(".csv"), default=None, help="write the ladder as CSV")
     p.add_argument("--png", type=out_path_arg(IMAGE_SUFFIXES), default=None, help="write the ladder as bars")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (the per-cell lines stay)")

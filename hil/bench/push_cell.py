@@ -47,9 +47,14 @@ def total_mass(o: PushOptions) -> float:
 
 
 def run_push_cell(cell: PushCell, o: PushOptions) -> dict:
+    return measure_cell(cell, o, controller_params(o), cell.key)
+
+
+def measure_cell(cell: PushCell, o: PushOptions, params, key: str) -> dict:
+    """The largest survived push of one cell with controller `params`: bracket and
+    bisection over the noise seeds, every replica must survive."""
     from hil.scenarios import ScenarioOptions, run_push
     wall0 = time.time()
-    params = controller_params(o)
     direction, inward = RUN_PUSH_ARGS[cell.direction]
     runs: list[dict] = []
 
@@ -59,7 +64,7 @@ def run_push_cell(cell: PushCell, o: PushOptions) -> dict:
             r = run_push(direction, impulse, push_duration=FORMS[cell.form], phase=cell.phase, inward=inward,
                          steps=o.steps, opts=opts, support=cell.support)
             if not r.extra["pushed"]:
-                raise CellError(f"{cell.key}: the push was never applied ({r.reason})")
+                raise CellError(f"{key}: the push was never applied ({r.reason})")
             runs.append({"impulse_ns": impulse, "seed": seed, "survived": r.survived, "reason": r.reason,
                          "sim_time_s": r.sim_time_s, "steps_to_recover": r.extra["steps_to_recover"]})
             if not r.survived:
@@ -68,6 +73,6 @@ def run_push_cell(cell: PushCell, o: PushOptions) -> dict:
 
     s = find_largest(survives, o.start_ns, o.resolution_ns, o.cap_ns)
     mass = total_mass(o)
-    return {"key": cell.key, "cell": dataclasses.asdict(cell), "found_ns": s.found,
+    return {"key": key, "cell": dataclasses.asdict(cell), "found_ns": s.found,
             "found_mps": round(s.found / mass, 4), "first_failure_ns": s.first_failure, "capped": s.capped,
             "trials": [[m, ok] for m, ok in s.trials], "runs": runs, "wall_s": round(time.time() - wall0, 2)}

@@ -149,3 +149,16 @@ def test_options_reach_the_cells(tmp_path, monkeypatch):
     from hil.bench.push_cell import controller_params, total_mass
     assert controller_params(o).rate_hz == 250.0
     assert total_mass(o) == pytest.approx(total_mass(PushOptions()) + 5.0)
+
+
+def test_results_file_gets_the_users_file_mode(tmp_path):
+    import os
+    import stat
+
+    from hil.bench import results_file
+    old = os.umask(0o022)
+    try:
+        results_file.save(tmp_path / "r.json", {"kind": "push", "cells": []})
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "r.json").stat().st_mode) == 0o644

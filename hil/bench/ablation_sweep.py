@@ -4,13 +4,12 @@ through the executor with a progress bar, the file rewritten after each (resumab
 (ablation.ladder_rows)."""
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 from hil.bench import results_file
 from hil.bench.ablation import KIND, POSITION_FIRST, AblationCell, ladder, ladder_rows, run_ablation_cell
 from hil.bench.capturability import limits_from_params
-from hil.bench.executor import run_cells
+from hil.bench.executor import run_resumable
 from hil.bench.grid import DIRECTION_NOTE
 from hil.bench.push_cell import REPLICA_RULE, PushOptions, controller_params, total_mass
 from hil.bench.push_sweep import ROBUST_RULE
@@ -58,26 +57,7 @@ def run_ablation_sweep(cells: list[AblationCell], o: PushOptions, out: str | Pat
         doc["cells"] = results_file.load(out, KIND, doc["options"])
         doc["grid"] += [k for k in doc["cells"] if k not in set(doc["grid"])]
         doc["ladder"] = rungs({r.get("variant") for r in doc["cells"].values()} | {c.variant for c in cells})
-    todo = [c for c in cells if c.key not in doc["cells"]]
-    if len(todo) < len(cells):
-        echo(f"resuming {out}: {len(cells) - len(todo)} of {len(cells)} cells done")
-    bar = None
-    if progress and todo:
-        from tqdm import tqdm
-        bar = tqdm(total=len(todo), unit="cell", file=sys.stderr, dynamic_ncols=True)
-    try:
-        for cell, res in run_cells(run_ablation_cell, todo, o, jobs=jobs, cluster=cluster):
-            doc["cells"][cell.key] = res
-            if out is not None:
-                results_file.save(out, doc)
-            line = summary_line(res)
-            if bar is not None:
-                bar.write(line, file=sys.stdout)
-                bar.update(1)
-            else:
-                echo(line)
-    finally:
-        if bar is not None:
-            bar.close()
+    run_resumable(run_ablation_cell, cells, o, doc, out, jobs=jobs, cluster=cluster, progress=progress,
+                  echo=echo, line_of=lambda cell, res: summary_line(res))
     shown = dict(doc, cells={c.key: doc["cells"][c.key] for c in cells if c.key in doc["cells"]})
     return doc, ladder_rows(shown)

@@ -8,6 +8,7 @@ come back as each cell finishes, in any order; the caller orders them by key.
 from __future__ import annotations
 
 import re
+import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Callable, Iterable, Iterator
 
@@ -56,3 +57,35 @@ def _run_dask(fn: Callable, cells: list, options, cluster) -> Iterator[tuple]:
         client.cancel([f for f in futs if not f.done()])
         if own:
             client.close()
+
+
+def run_resumable(fn: Callable, cells: list, options, doc: dict, out, *, jobs: int = 1, cluster=None,
+                  progress: bool = True, echo=print, unit: str = "cell",
+                  line_of: Callable[[object, dict], str | None] = lambda cell, res: None) -> None:
+    """Run the cells not yet in ``doc["cells"]`` (a results file resumed), saving ``doc``
+    to ``out`` (hil.bench.results_file) after each; a tqdm bar over them, and each
+    ``line_of(cell, result)`` that is not None printed as it finishes."""
+    from hil.bench import results_file
+    todo = [c for c in cells if c.key not in doc["cells"]]
+    if len(todo) < len(cells):
+        echo(f"resuming {out}: {len(cells) - len(todo)} of {len(cells)} {unit}s done")
+    bar = None
+    if progress and todo:
+        from tqdm import tqdm
+        bar = tqdm(total=len(todo), unit=unit, file=sys.stderr, dynamic_ncols=True)
+    try:
+        for cell, res in run_cells(fn, todo, options, jobs=jobs, cluster=cluster):
+            doc["cells"][cell.key] = res
+            if out is not None:
+                results_file.save(out, doc)
+            if bar is not None:
+                bar.update(1)
+            line = line_of(cell, res)
+            if line is not None:
+                if bar is not None:
+                    bar.write(line, file=sys.stdout)
+                else:
+                    echo(line)
+    finally:
+        if bar is not None:
+            bar.close()

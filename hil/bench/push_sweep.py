@@ -4,12 +4,11 @@ each, a summary line per finished cell; returns the results document and its row
 from __future__ import annotations
 
 import dataclasses
-import sys
 from pathlib import Path
 
 from hil.bench import results_file
 from hil.bench.capturability import bounds_ns, limits_from_params
-from hil.bench.executor import run_cells
+from hil.bench.executor import run_resumable
 from hil.bench.grid import DIRECTION_NOTE, PushCell
 from hil.bench.push_cell import REPLICA_RULE, PushOptions, controller_params, run_push_cell, total_mass
 from hil.bench.tables import row, summary_line
@@ -42,25 +41,7 @@ def run_push_sweep(cells: list[PushCell], o: PushOptions, out: str | Path | None
     doc = new_document(cells, o)
     if out is not None:
         doc["cells"] = results_file.load(out, KIND, doc["options"])
-    todo = [c for c in cells if c.key not in doc["cells"]]
-    if len(todo) < len(cells):
-        echo(f"resuming {out}: {len(cells) - len(todo)} of {len(cells)} cells done")
-    bar = None
-    if progress and todo:
-        from tqdm import tqdm
-        bar = tqdm(total=len(todo), unit="cell", file=sys.stderr, dynamic_ncols=True)
-    try:
-        for cell, res in run_cells(run_push_cell, todo, o, jobs=jobs, cluster=cluster):
-            doc["cells"][cell.key] = res
-            if out is not None:
-                results_file.save(out, doc)
-            line = summary_line(row(res, doc["bounds_ns"][bound_key(cell)], doc["mass_kg"]))
-            if bar is not None:
-                bar.write(line, file=sys.stdout)
-                bar.update(1)
-            else:
-                echo(line)
-    finally:
-        if bar is not None:
-            bar.close()
+    run_resumable(run_push_cell, cells, o, doc, out, jobs=jobs, cluster=cluster, progress=progress, echo=echo,
+                  line_of=lambda cell, res: summary_line(row(res, doc["bounds_ns"][bound_key(cell)],
+                                                             doc["mass_kg"])))
     return doc, rows_of(doc, cells)

@@ -9,13 +9,12 @@ a progress bar over runs and a summary line as each table cell completes.
 from __future__ import annotations
 
 import dataclasses
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from hil.bench import results_file
-from hil.bench.executor import run_cells
+from hil.bench.executor import run_resumable
 
 KIND = "terrain"
 KINDS = ("blocks", "step-down", "hole")
@@ -100,31 +99,16 @@ def run_terrain_sweep(runs: list[TerrainRun], o: TerrainOptions, out: str | Path
     doc = new_document(runs, o)
     if out is not None:
         doc["cells"] = results_file.load(out, KIND, doc["options"])
-    todo = [r for r in runs if r.key not in doc["cells"]]
-    if len(todo) < len(runs):
-        echo(f"resuming {out}: {len(runs) - len(todo)} of {len(runs)} runs done")
     left: dict[str, int] = {}
-    for r in todo:
-        left[r.cell] = left.get(r.cell, 0) + 1
-    bar = None
-    if progress and todo:
-        from tqdm import tqdm
-        bar = tqdm(total=len(todo), unit="run", file=sys.stderr, dynamic_ncols=True)
-    try:
-        for run, res in run_cells(run_terrain_cell, todo, o, jobs=jobs, cluster=cluster):
-            doc["cells"][run.key] = res
-            if out is not None:
-                results_file.save(out, doc)
-            left[run.cell] -= 1
-            if bar is not None:
-                bar.update(1)
-            if left[run.cell] == 0:
-                line = summary_line(rows_of(doc, [r for r in runs if r.cell == run.cell])[0])
-                if bar is not None:
-                    bar.write(line, file=sys.stdout)
-                else:
-                    echo(line)
-    finally:
-        if bar is not None:
-            bar.close()
+    for r in runs:
+        if r.key not in doc["cells"]:
+            left[r.cell] = left.get(r.cell, 0) + 1
+
+    def line_of(run, res) -> str | None:       # one line per table cell, when its seeds are done
+        left[run.cell] -= 1
+        if left[run.cell]:
+            return None
+        return summary_line(rows_of(doc, [r for r in runs if r.cell == run.cell])[0])
+    run_resumable(run_terrain_cell, runs, o, doc, out, jobs=jobs, cluster=cluster, progress=progress,
+                  echo=echo, unit="run", line_of=line_of)
     return doc, rows_of(doc, runs)

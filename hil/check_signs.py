@@ -176,34 +176,17 @@ def run_sequence(bus, motions: Sequence[sc.Motion], rate_hz: float, paced: bool,
 
 
 def _on_bus(a: argparse.Namespace, loaded, motions) -> int:
-    import can
-
-    from hil import device_lock
-    from hil.device_cli import open_bus
+    from hil.device_cli import BusUnavailable, held_bus
     say = (lambda t: print(t, file=sys.stderr, flush=True)) if a.json else \
         (lambda t: print(t, flush=True))
     try:
-        lock = device_lock.acquire(loaded.buses.source, a.port_base)
-    except device_lock.BusesHeld as e:
-        print(f"{PROG}: error: {e}: hil controller is running; stop it first (the check "
-              "moves the robot by hand, with every motor in DAMPING)", file=sys.stderr)
-        return 1
-    except OSError as e:
-        print(f"{PROG}: error: cannot take the buses' lock: {e}", file=sys.stderr)
-        return 1
-    try:
-        try:
-            bus = open_bus(loaded, a.port_base)
-        except (can.CanError, OSError) as e:
-            print(f"{PROG}: error: cannot open the buses: {e}", file=sys.stderr)
-            return 1
-        try:
+        with held_bus(loaded, a.port_base, PROG, "stop it first (the check moves the robot by "
+                      "hand, with every motor in DAMPING)") as bus:
             rows = run_sequence(bus, motions, loaded.process.loop.rate_hz,
                                 loaded.process.loop.clock == "realtime", a.timeout_s, say)
-        finally:
-            bus.close()
-    finally:
-        device_lock.release(lock)
+    except BusUnavailable as e:
+        print(e, file=sys.stderr)
+        return 1
     ok = all(r["result"] == "PASS" for r in rows)
     out = sys.stderr if a.json else sys.stdout
     print("\n".join(table(rows)), file=out)

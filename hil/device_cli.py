@@ -26,13 +26,14 @@ is where a device's state is read.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import math
 import sys
 import time
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Iterator, Sequence
 
 from hil.doctor_checks_devices import WARMUP_TICKS as SETTLE_TICKS   # before a request
 from robot.config import ConfigError
@@ -253,32 +254,46 @@ def verdict(a: argparse.Namespace, r: dict, before: dict | None) -> tuple[int, s
     return 0, None
 
 
-def _on_bus(a: argparse.Namespace, loaded) -> int:
+class BusUnavailable(Exception):
+    """The buses could not be used (held by a controller, the lock, opening them): the
+    message is printed as it is, exit 1."""
+
+
+@contextlib.contextmanager
+def held_bus(loaded, port_base: int | None, prog: str, held_hint: str) -> Iterator[Any]:
+    """The buses of a loaded process config, opened as hil controller opens them, with
+    the buses' lock held (``hil.device_lock``) for as long as they are open."""
     import can
 
     from hil import device_lock
     try:
-        lock = device_lock.acquire(loaded.buses.source, a.port_base)
+        lock = device_lock.acquire(loaded.buses.source, port_base)
     except device_lock.BusesHeld as e:
-        print(f"{PROG}: error: {e}: hil controller is running; read its status with "
-              "hil console or hil spy instead", file=sys.stderr)
-        return 1
+        raise BusUnavailable(f"{prog}: error: {e}: hil controller is running; {held_hint}") from None
     except OSError as e:
-        print(f"{PROG}: error: cannot take the buses' lock: {e}", file=sys.stderr)
-        return 1
+        raise BusUnavailable(f"{prog}: error: cannot take the buses' lock: {e}") from None
     try:
         try:
-            bus = open_bus(loaded, a.port_base)
+            bus = open_bus(loaded, port_base)
         except (can.CanError, OSError) as e:
-            print(f"{PROG}: error: cannot open the buses: {e}", file=sys.stderr)
-            return 1
+            raise BusUnavailable(f"{prog}: error: cannot open the buses: {e}") from None
         try:
-            r, before = converse(bus, a, loaded.process.loop.rate_hz,
-                                 loaded.process.loop.clock == "realtime")
+            yield bus
         finally:
             bus.close()
     finally:
         device_lock.release(lock)
+
+
+def _on_bus(a: argparse.Namespace, loaded) -> int:
+    try:
+        with held_bus(loaded, a.port_base, PROG, "read its status with hil console or hil spy "
+                      "instead") as bus:
+            r, before = converse(bus, a, loaded.process.loop.rate_hz,
+                                 loaded.process.loop.clock == "realtime")
+    except BusUnavailable as e:
+        print(e, file=sys.stderr)
+        return 1
     rc, last = verdict(a, r, before)
     lines = describe(r) + ([last] if last else [])
     print("\n".join(lines))

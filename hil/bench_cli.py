@@ -9,8 +9,8 @@
 inward) and phase of the gait (single support 0.05..0.95, double support), the largest
 survived push by bisection, as an impulse over 0.1 s and as a 50 ms velocity change,
 beside the LIP capturability bounds of this robot (hil.bench.capturability).
-Direct mode has no added-latency knob (sim_target.direct runs sensor -> controller ->
-plant in one tick), so there is no --latency-ticks; --transport can is not yet there.
+--latency-ticks N delays every tick's commands by N control periods
+(sim_target.direct.DirectLoop); --transport can is not yet there.
 """
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ import sys
 
 from robot.options import IMAGE_SUFFIXES, ArgParser, float_arg, int_arg, out_path_arg
 
+MAX_LATENCY_TICKS = 20     # 40 ms at 500 Hz: the option's range, far past a CAN or driver delay
 QUICK = {"resolution_ns": 4.0, "seeds": 1, "steps": 6, "start_ns": 32.0}
 
 
@@ -54,6 +55,13 @@ def _cluster(s: str) -> str:
         raise argparse.ArgumentTypeError(str(e).removeprefix("--cluster ")) from None
 
 
+def latency_option(p) -> None:
+    """--latency-ticks, for every sweep of direct-mode runs."""
+    p.add_argument("--latency-ticks", type=int_arg(0, MAX_LATENCY_TICKS), default=0,
+                   help="control-loop latency: each tick's commands act N control periods later "
+                        "(default 0, as the lock-step CAN path)")
+
+
 def grid_options(p) -> None:
     """The options of `hil bench push`'s grid and runs (also `hil bench ablation`'s): the
     push, the replicas, the grid, where the cells run, the results file (not --csv/--png)."""
@@ -69,6 +77,7 @@ def grid_options(p) -> None:
     p.add_argument("--rate-hz", type=float_arg(50.0, 2000.0, "Hz"), default=None,
                    help="control rate (default: config/controller.toml's rate_hz)")
     p.add_argument("--transport", choices=("direct", "can"), default="direct")
+    latency_option(p)
     p.add_argument("--resolution-ns", type=float_arg(0.5, 20.0, "Ns"), default=None,
                    help="bisection resolution (default 1 Ns; quick 4)")
     p.add_argument("--start-ns", type=float_arg(1.0, 200.0, "Ns"), default=None,
@@ -92,8 +101,7 @@ def build_parser() -> ArgParser:
     sub = ap.add_subparsers(dest="what", required=True)
     p = sub.add_parser("push", help="the push-recovery envelope against the LIP capturability bound",
                        description="The largest survived push per direction and gait phase (bisection), "
-                                   "beside the LIP capturability bounds. Direct mode has no added-latency "
-                                   "knob, so there is no --latency-ticks.")
+                                   "beside the LIP capturability bounds.")
     grid_options(p)
     p.add_argument("--csv", type=out_path_arg(".csv"), default=None, help="write the table as CSV")
     p.add_argument("--png", type=out_path_arg(IMAGE_SUFFIXES), default=None, help="write the heat map")
@@ -120,7 +128,8 @@ def _options(a, ap: ArgParser):
     pick = (lambda name: getattr(a, name) if getattr(a, name) is not None
             else (QUICK[name] if a.quick else getattr(base, name)))
     o = PushOptions(payload_kg=a.payload_kg, noise_scale=a.noise_scale, seeds=pick("seeds"), rate_hz=a.rate_hz,
-                    resolution_ns=pick("resolution_ns"), start_ns=pick("start_ns"), steps=pick("steps"))
+                    resolution_ns=pick("resolution_ns"), start_ns=pick("start_ns"), steps=pick("steps"),
+                    latency_ticks=a.latency_ticks)
     if o.seeds > 1 and o.noise_scale == 0.0:
         ap.error(f"--seeds: with --noise-scale 0 every seed is the same run; give --seeds 1, got {o.seeds}")
     if o.start_ns < o.resolution_ns:

@@ -34,6 +34,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--noise-scale", type=float_arg(0.0, 10.0), default=None,
                    help="multiplies direct mode's sensor noise (0 = ideal sensors, at most 10; default "
                         "0; over CAN: the fake robot's configured noise)")
+    from .bench_cli import latency_option
+    latency_option(p)
     p.add_argument("--plot", metavar="FILE.png", type=out_path_arg(IMAGE_SUFFIXES))
     p.add_argument("--log", metavar="FILE.lcmlog", type=out_path_arg(".lcmlog"),
                    help="write the run as the HIL's LCM log (telemetry, ground truth, pushes), "
@@ -204,7 +206,7 @@ def _scenario_over_can(a) -> int:
     unsupported = [o for o, v in (("--payload-kg", a.payload_kg), ("--config", a.config), ("--log", a.log),
                                    ("--step-width", getattr(a, "step_width", None)),
                                    ("--step-time", getattr(a, "step_time", None)), ("--inward", getattr(a, "inward", False)),
-                                   ) if v]
+                                   ("--latency-ticks", a.latency_ticks)) if v]
     if getattr(a, "ablation", "none") != "none":
         unsupported.append("--ablation")
     if unsupported:
@@ -270,7 +272,8 @@ def _scenario(a) -> int:
         return _scenario_over_can(a)
     from . import scenarios as S
     opts = S.ScenarioOptions(seed=a.seed or 0, payload_kg=a.payload_kg, noise_scale=a.noise_scale or 0.0,
-                             plot=a.plot, config=a.config, ablation=getattr(a, "ablation", "none"), log=a.log)
+                             plot=a.plot, config=a.config, ablation=getattr(a, "ablation", "none"), log=a.log,
+                             latency_ticks=a.latency_ticks)
     if a.scenario == "stand":
         res = S.run_stand(a.duration, a.impulse, a.direction, a.push_duration, opts)
     elif a.scenario == "walk":

@@ -42,6 +42,7 @@ class ScenarioOptions:
     ablation: str = "none"
     record: bool = False               # keep the telemetry trace (tests, plots)
     log: str | None = None             # write the run as the HIL's LCM log (ScenarioLog)
+    latency_ticks: int = 0             # control-loop latency in periods (sim_target.direct.DirectLoop)
 
 
 @dataclass
@@ -118,7 +119,7 @@ class Run:
             # the log's telemetry carries the joint state the controller was given
             model = _KeepLastSensors(model)
             self.log = ScenarioLog(opts.log, self.p.rate_hz)
-        self.loop = DirectLoop(self.sim, self.ctrl, model)
+        self.loop = DirectLoop(self.sim, self.ctrl, model, opts.latency_ticks)
         self.trace: list[Telemetry] | None = [] if (opts.record or opts.plot) else None
         self.max_cp_err = 0.0
         self.fall_time: float | None = None

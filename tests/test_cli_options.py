@@ -43,7 +43,7 @@ KEY = FILE_IN + ("{SHORTKEY}",)                       # a key file of 4 bytes
 NUMERIC = {NUM, INT}
 
 COMMON = [("--seed", INT), ("--payload-kg", NUM), ("--noise-scale", NUM), ("--plot", IMAGE_OUT),
-          ("--config", FILE_IN), ("--log", LOG_OUT)]
+          ("--config", FILE_IN), ("--log", LOG_OUT), ("--latency-ticks", INT + ("21",))]
 WALK_REQ = ["--steps", "3"]
 PUSH_REQ = ["--direction", "left", "--impulse", "10"]
 TERRAIN_REQ = ["--block-height", "0.02", "--steps", "3"]
@@ -145,14 +145,15 @@ ROWS: list[tuple[tuple[str, ...], str, tuple[str, ...]]] = [
         ("--joints", CHOICE + ("l_knee,x",)), ("--timeout-s", NUM)]],
     *[(("bench", "push"), o, v) for o, v in [
         ("--payload-kg", NUM), ("--noise-scale", NUM), ("--seeds", INT), ("--rate-hz", NUM),
-        ("--transport", CHOICE), ("--resolution-ns", NUM), ("--start-ns", NUM), ("--steps", INT),
-        ("--directions", CHOICE + ("forward,x",)), ("--forms", CHOICE),
+        ("--transport", CHOICE), ("--latency-ticks", INT + ("21",)), ("--resolution-ns", NUM),
+        ("--start-ns", NUM), ("--steps", INT), ("--directions", CHOICE + ("forward,x",)), ("--forms", CHOICE),
         ("--single-phases", NUM + ("0.5,x", "1.5")), ("--double-phases", NUM + ("-0.5",)),
         ("--jobs", INT), ("--cluster", URL + ("tcp://",)), ("--output", FILE_OUT + ("out.txt",)),
         ("--csv", FILE_OUT), ("--png", IMAGE_OUT)]],
     *[(("bench", "ablation"), o, v) for o, v in [
         ("--variants", CHOICE + ("cpt-only,x",)), ("--payload-kg", NUM), ("--noise-scale", NUM),
-        ("--seeds", INT), ("--rate-hz", NUM), ("--transport", CHOICE), ("--resolution-ns", NUM),
+        ("--seeds", INT), ("--rate-hz", NUM), ("--transport", CHOICE), ("--latency-ticks", INT),
+        ("--resolution-ns", NUM),
         ("--start-ns", NUM), ("--steps", INT), ("--directions", CHOICE), ("--forms", CHOICE),
         ("--single-phases", NUM), ("--double-phases", NUM), ("--jobs", INT),
         ("--cluster", URL), ("--output", FILE_OUT + ("out.txt",)), ("--csv", FILE_OUT),
@@ -160,7 +161,7 @@ ROWS: list[tuple[tuple[str, ...], str, tuple[str, ...]]] = [
     *[(("bench", "terrain"), o, v) for o, v in [
         ("--seeds", INT), ("--block-heights", NUM + ("0.02,x", "0.2")), ("--step-downs", NUM + ("0.5",)),
         ("--variants", CHOICE + ("adjustors,x",)), ("--noise-scale", NUM), ("--payload-kg", NUM),
-        ("--jobs", INT), ("--cluster", URL), ("--output", FILE_OUT + ("out.txt",)),
+        ("--latency-ticks", INT), ("--jobs", INT), ("--cluster", URL), ("--output", FILE_OUT + ("out.txt",)),
         ("--csv", FILE_OUT), ("--png", IMAGE_OUT)]],
     *[(("bench", "report"), o, v) for o, v in [
         ("--results-md", FILE_OUT), ("--figures", DIR)]],

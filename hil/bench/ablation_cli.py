@@ -14,7 +14,7 @@ import sys
 
 # the options that change what is measured, in the order the command line gives them
 _COMMAND_FLAGS = ("quick", "variants", "payload_kg", "noise_scale", "seeds", "rate_hz", "transport",
-                  "resolution_ns", "start_ns", "steps", "directions", "forms", "single_phases", "double_phases")
+                  "latency_ticks", "resolution_ns", "start_ns", "steps", "directions", "forms", "single_phases", "double_phases")
 
 
 def add_parser(subparsers):
@@ -44,7 +44,7 @@ def command_of(a) -> str:
     from hil.bench.ablation import VARIANTS
     from hil.bench.grid import DIRECTIONS, FORMS
     defaults = {"quick": False, "variants": VARIANTS, "payload_kg": 0.0, "noise_scale": 1.0, "transport": "direct",
-                "directions": DIRECTIONS, "forms": tuple(FORMS)}
+                "latency_ticks": 0, "directions": DIRECTIONS, "forms": tuple(FORMS)}
     words = ["hil", "bench", "ablation"]
     for name in _COMMAND_FLAGS:
         v = getattr(a, name)

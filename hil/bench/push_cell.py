@@ -26,9 +26,18 @@ class PushOptions:
     start_ns: float = 16.0
     cap_ns: float = 200.0           # run_push's largest impulse
     steps: int = 12                 # run_push's steps (4 of warm-up before the push)
+    latency_ticks: int = 0          # control-loop latency (sim_target.direct.DirectLoop)
 
     def to_json(self) -> dict:
-        return dataclasses.asdict(self)
+        return without_default_latency(dataclasses.asdict(self))
+
+
+def without_default_latency(d: dict) -> dict:
+    """Results files made before the latency option resume with it at 0: a latency of 0
+    is left out of the options a results file is matched on."""
+    if d.get("latency_ticks") == 0:
+        del d["latency_ticks"]
+    return d
 
 
 class CellError(RuntimeError):
@@ -60,7 +69,8 @@ def measure_cell(cell: PushCell, o: PushOptions, params, key: str) -> dict:
 
     def survives(impulse: float) -> bool:
         for seed in range(o.seeds):
-            opts = ScenarioOptions(seed=seed, payload_kg=o.payload_kg, noise_scale=o.noise_scale, params=params)
+            opts = ScenarioOptions(seed=seed, payload_kg=o.payload_kg, noise_scale=o.noise_scale, params=params,
+                                   latency_ticks=o.latency_ticks)
             r = run_push(direction, impulse, push_duration=FORMS[cell.form], phase=cell.phase, inward=inward,
                          steps=o.steps, opts=opts, support=cell.support)
             if not r.extra["pushed"]:

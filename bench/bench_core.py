@@ -4,15 +4,20 @@ direct-mode speed (physics + core) as a multiple of real time. The same ticks ar
 replayed through a fresh controller from the recorded samples and timed without physics in
 between (the controller is deterministic, the commands are checked identical).
 
-    python bench/bench_core.py [--ticks N]
+    python bench/bench_core.py [--ticks N] [--json] [--cprofile FILE] [--slow N]
 prints p50 / p99 / max in microseconds and the real-time factor; GC is frozen as in
-the controller process.
+the controller process. `--cprofile FILE` profiles the replay (a second replay, after the
+timed one: the profiler's overhead never enters the figures) and writes its pstats to
+FILE, printing the top functions by own time; `--slow N` lists the N slowest replayed
+ticks with the plan's phase and support at each (what the p99 ticks are).
 """
 from __future__ import annotations
 
+import cProfile
 import gc
 import json
 import os
+import pstats
 import sys
 import time
 
@@ -20,7 +25,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from robot.options import ArgParser, int_arg  # noqa: E402
+from robot.options import ArgParser, int_arg, out_path_arg  # noqa: E402
 from hil.control.controller import WalkingController  # noqa: E402
 from robot.types import Gait, OperatorIntent  # noqa: E402
 from hil.controller_config import load_controller_params  # noqa: E402
@@ -32,6 +37,10 @@ def main(argv=None) -> int:
     ap = ArgParser(prog="bench_core.py")
     ap.add_argument("--ticks", type=int_arg(100, 10_000_000, "ticks"), default=10000)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--cprofile", type=out_path_arg(), default=None, metavar="FILE",
+                    help="profile a second replay with cProfile, write its pstats to FILE")
+    ap.add_argument("--slow", type=int_arg(0, 1000, "slow"), default=0, metavar="N",
+                    help="list the N slowest replayed ticks")
     a = ap.parse_args(argv)
     p = load_controller_params()
     sim = RobotSim(com_height=p.com_height)
@@ -66,10 +75,13 @@ def main(argv=None) -> int:
     # the process does CAN I/O, not physics.
     replay = np.empty(a.ticks)
     ctrl2 = WalkingController(p)
+    where = []
     for i, s in enumerate(samples):
         t0 = time.perf_counter()
         cmd2 = ctrl2.step(s, intent)
         replay[i] = time.perf_counter() - t0
+        if a.slow:
+            where.append((ctrl2.k, ctrl2.plan.segments[ctrl2.k].phase, ctrl2.support))
     gc.enable()
     same = bool(np.array_equal(cmd2.q_des, last_cmd.q_des) and np.array_equal(cmd2.tau_ff, last_cmd.tau_ff))
     rus = replay * 1e6
@@ -85,9 +97,34 @@ def main(argv=None) -> int:
     print(f"direct mode: {res['direct_realtime_factor']:.2f}x real time "
           f"(core {100 * res['core_share_of_wall']:.0f} % of the wall time); robot fallen: {fallen}; "
           f"load average {res['load_avg']:.2f}")
+    if a.slow:
+        _print_slow(rus, where, a.slow)
+    if a.cprofile:
+        _profile_replay(p, samples, intent, a.cprofile)
     if a.json:
         print(json.dumps(res))
     return 0
+
+
+def _print_slow(rus: np.ndarray, where: list, n: int) -> None:
+    """The `n` slowest replayed ticks: index, time, plan segment, its phase, support."""
+    print(f"slowest {n} replayed ticks (tick: us, segment, phase, support):")
+    for i in np.argsort(rus)[::-1][:n]:
+        k, phase, support = where[i]
+        print(f"  {i}: {rus[i]:.0f} us, segment {k}, phase {int(phase)}, support {support}")
+
+
+def _profile_replay(p, samples: list, intent, path: str) -> None:
+    """A fresh controller replays `samples` under cProfile; pstats to `path`."""
+    ctrl = WalkingController(p)
+    prof = cProfile.Profile()
+    prof.enable()
+    for s in samples:
+        ctrl.step(s, intent)
+    prof.disable()
+    prof.dump_stats(path)
+    print(f"cProfile of the replay written to {path} (top 25 by own time):")
+    pstats.Stats(prof).sort_stats("tottime").print_stats(25)
 
 
 if __name__ == "__main__":

@@ -42,19 +42,26 @@ class LegKinematics:
         self.q_hi = self.model.upperPositionLimit[7:].copy()
         self._q = pin.neutral(self.model)
         self.q_ik = pin.neutral(self.model)
-        self._cols = np.r_[0:3, 6:18]
         self._e = np.empty(15)
-        self._J = np.empty((15, 15))
-        self._eye = np.eye(3)
+        self._J = np.empty((15, 15), order="F")      # LAPACK's layout: gesv factors it in place
+        # views of J and e the Newton step fills (no per-tick slicing or fancy indexing);
+        # the pelvis's angular columns 3:6 are not unknowns (it stays upright)
+        J, e = self._J, self._e
+        self._J_rows = tuple((J[r:r + n, 0:3], J[r:r + n, 3:15]) for r, n in ((0, 3), (3, 6), (9, 6)))
+        self._e_com = e[0:3]
+        self._e_pos = (e[3:6], e[9:12])
+        self._e_rot = (e[6:9], e[12:15])
 
     def measure(self, q: np.ndarray) -> KinematicState:
         m, d = self.model, self.data
         qq = self._q
         qq[7:] = q
         pin.forwardKinematics(m, d, qq)
-        pin.updateFramePlacements(m, d)
-        com = pin.centerOfMass(m, d, qq, False)
-        fl, fr = d.oMf[self.fid[0]], d.oMf[self.fid[1]]
+        # only the two sole frames (not all of the model's), and the COM of the placements
+        # just computed (the `q` overload repeats the forward pass)
+        fl = pin.updateFramePlacement(m, d, self.fid[0])
+        fr = pin.updateFramePlacement(m, d, self.fid[1])
+        com = pin.centerOfMass(m, d, pin.POSITION, False)
         return KinematicState(com.copy(), (fl.translation.copy(), fr.translation.copy()),
                               (fl.rotation.copy(), fr.rotation.copy()))
 
@@ -70,30 +77,42 @@ class LegKinematics:
         unless `foot_rot` is given); returns the 12 joint angles."""
         m, d = self.model, self.ik_data
         q = self.q_ik
-        e = self._e
-        J = self._J
-        eye = self._eye
+        qb, qj = q[0:3], q[7:]          # pelvis position, joints (views)
+        e, J = self._e, self._J
         for _ in range(iterations):
+            # computeJointJacobians runs the forward pass: the COM and its Jacobian below
+            # reuse it (their `q` overloads would repeat it; same results bit for bit)
             pin.computeJointJacobians(m, d, q)
-            pin.updateFramePlacements(m, d)
-            c = pin.centerOfMass(m, d, q, False)
-            Jc = pin.jacobianCenterOfMass(m, d, q, False)
-            J[0:3] = Jc[:, self._cols]
-            e[0:3] = com - c
+            c = pin.centerOfMass(m, d, pin.POSITION, False)
+            Jc = pin.jacobianCenterOfMass(m, d, False)
+            self._fill_rows(0, Jc)
+            np.subtract(com, c, out=self._e_com)
             for k in (0, 1):
-                oMf = d.oMf[self.fid[k]]
-                Jf = pin.getFrameJacobian(m, d, self.fid[k], pin.LOCAL_WORLD_ALIGNED)
-                J[3 + 6 * k:9 + 6 * k] = Jf[:, self._cols]
-                e[3 + 6 * k:6 + 6 * k] = feet[k] - oMf.translation
-                Rd = eye if foot_rot is None else foot_rot[k]
-                e[6 + 6 * k:9 + 6 * k] = pin.log3(Rd @ oMf.rotation.T)
-            # LAPACK gesv directly: numpy.linalg.solve's wrapper costs ~4x the solve here
-            _, _, dq, info = lapack.dgesv(J, e)
+                fid = self.fid[k]
+                oMf = pin.updateFramePlacement(m, d, fid)     # the sole frames only
+                self._fill_rows(1 + k, pin.getFrameJacobian(m, d, fid, pin.LOCAL_WORLD_ALIGNED))
+                np.subtract(feet[k], oMf.translation, out=self._e_pos[k])
+                # soles flat: the target rotation is the identity (its product is skipped)
+                Rerr = oMf.rotation.T if foot_rot is None else foot_rot[k].dot(oMf.rotation.T)
+                self._e_rot[k][:] = pin.log3(Rerr)
+            # LAPACK gesv directly: numpy.linalg.solve's wrapper costs more than the solve here
+            # (J and e are refilled every iteration: gesv may overwrite them, no copies)
+            _, _, dq, info = lapack.dgesv(J, e, overwrite_a=1, overwrite_b=1)
             if info != 0:
                 raise np.linalg.LinAlgError(f"IK Jacobian singular (dgesv info {info})")
-            q[:3] += dq[:3]
-            q[7:] = np.clip(q[7:] + dq[3:], self.q_lo, self.q_hi)
+            np.add(qb, dq[:3], out=qb)
+            # np.clip's wrapper costs more than its two ufuncs (same result, in place)
+            np.add(qj, dq[3:], out=qj)
+            np.maximum(qj, self.q_lo, out=qj)
+            np.minimum(qj, self.q_hi, out=qj)
         return q[7:].copy()
+
+    def _fill_rows(self, block: int, Jfull: np.ndarray) -> None:
+        """Rows of J for task `block` (0 COM, 1 left sole, 2 right sole) from a 6 x 18 or
+        3 x 18 Jacobian: the pelvis's linear columns and the 12 joints'."""
+        lin, joints = self._J_rows[block]
+        lin[:] = Jfull[:, 0:3]
+        joints[:] = Jfull[:, 6:18]
 
     def ik_error(self, com: np.ndarray, feet: tuple[np.ndarray, np.ndarray]) -> float:
         """Largest position error of the current IK solution (m)."""

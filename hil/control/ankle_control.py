@@ -49,8 +49,7 @@ def ankles_and_forces(est: Estimate, s: SensorData, feet_rot, offset_x: float, a
                        c[1] - R[1][0] * ox + R[1][2] * ah,
                        c[2] - R[2][0] * ox + R[2][2] * ah))
         wr = s.ft_left if f == 0 else s.ft_right
-        fv = est.feet_rot[f] @ wr.force
-        F.append((float(fv[0]), float(fv[1]), float(fv[2])))
+        F.append(tuple(est.feet_rot[f].dot(wr.force).tolist()))     # .dot: `@` without its overhead
     return ankles, F
 
 

@@ -113,6 +113,7 @@ class WalkingController:
         for i in ANKLE_INDEX:
             kp[i] = kd[i] = 0.0
         self._kp0, self._kd0 = kp, kd
+        self._mode0 = np.full(N_JOINTS, int(JointMode.IMPEDANCE))
         self._q_des_prev: np.ndarray | None = None
         self._polygons = PolygonCache(p.sole, p.polygon_margin)
         self._telemetry = Telemetry()
@@ -201,12 +202,14 @@ class WalkingController:
     # -- phases ------------------------------------------------------------------------
     def _estimate(self, s: SensorData) -> Tick:
         """Estimate (eq. 20, Kalman COM velocity, CP) and the filtered body roll."""
-        if not (math.isfinite(float(s.q.sum())) and math.isfinite(float(s.qd.sum()))):
+        # (np.add.reduce: the value of ndarray.sum without its Python-level wrapper)
+        if not (math.isfinite(float(np.add.reduce(s.q))) and math.isfinite(float(np.add.reduce(s.qd)))):
             raise ControllerError("non-finite joint measurement")
         kin = self.kin.measure(s.q)
         est = self.estimator.update(s, kin, self._standing)
-        roll = self.roll_filter.update(tilt_of(est.pelvis_rot)[0], float(s.imu.gyro[0]))
-        if not all(math.isfinite(v) for v in est.cp + est.com):
+        roll = self.roll_filter.update(tilt_of(est.pelvis_rot_rows)[0], float(s.imu.gyro[0]))
+        cp, com, finite = est.cp, est.com, math.isfinite
+        if not (finite(cp[0]) and finite(cp[1]) and finite(com[0]) and finite(com[1]) and finite(com[2])):
             raise ControllerError("estimator produced a non-finite state")
         return Tick(s.t, est, roll)
 
@@ -277,11 +280,10 @@ class WalkingController:
         reference), the ankles from the ZMP distributor (eq. 10-12, ankle_control.py)."""
         est, czmp = tick.est, tick.czmp
         P3 = (czmp[0], czmp[1], tick.z_sup)
-        # plain nested lists: numpy's per-element indexing costs more than the arithmetic
-        Rl = (est.feet_rot[0].tolist(), est.feet_rot[1].tolist())
+        Rl = est.feet_rot_rows
         ankles, F = ankles_and_forces(est, s, Rl, self.p.sole.offset_x, self.p.ankle_height)
         tau_w = distribute(P3, ankles[0], F[0], ankles[1], F[1], tick.alpha)
-        cmd = JointCommands(np.full(N_JOINTS, int(JointMode.IMPEDANCE)), q_des.copy(),
+        cmd = JointCommands(self._mode0.copy(), q_des.copy(),
                             np.zeros(N_JOINTS) if self._q_des_prev is None else (q_des - self._q_des_prev) / self.dt,
                             self._kp0.copy(), self._kd0.copy(), np.zeros(N_JOINTS))
         self._q_des_prev = q_des
@@ -459,7 +461,7 @@ class WalkingController:
         p = self.p
         if not p.swing_roll_compensation:
             return 0.0
-        return ramped_swing_lift(roll, est.feet_rot[stance], pos, est.feet[stance], p.swing_roll_deadband, tau,
+        return ramped_swing_lift(roll, est.feet_rot_rows[stance], pos, est.feet[stance], p.swing_roll_deadband, tau,
                                  p.swing_roll_ramp_s)
 
     def _com_target(self, tick: Tick, xu) -> np.ndarray:

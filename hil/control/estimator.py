@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
@@ -128,15 +128,26 @@ class Estimate:
     feet_rot: tuple[np.ndarray, np.ndarray]  # sole rotations, world
     pelvis_rot: np.ndarray               # R_imu
     com_kine: tuple[float, float, float]
+    # the same rotations as nested lists of floats (what the per-tick geometry reads:
+    # numpy's per-element indexing costs more than the arithmetic); from the arrays if not given
+    feet_rot_rows: tuple[list, list] | None = field(default=None, repr=False)
+    pelvis_rot_rows: list | None = field(default=None, repr=False)
+
+    def __post_init__(self):
+        if self.feet_rot_rows is None:
+            self.feet_rot_rows = (self.feet_rot[0].tolist(), self.feet_rot[1].tolist())
+        if self.pelvis_rot_rows is None:
+            self.pelvis_rot_rows = self.pelvis_rot.tolist()
 
 
-def _quat_to_rot(q) -> np.ndarray:
-    w, x, y, z = (float(v) for v in q)
+def _quat_to_rows(q) -> list[list[float]]:
+    """The rotation matrix of a unit quaternion (w, x, y, z), normalised first, as rows."""
+    w, x, y, z = q.tolist() if isinstance(q, np.ndarray) else (float(v) for v in q)
     n = math.sqrt(w * w + x * x + y * y + z * z) or 1.0
     w, x, y, z = w / n, x / n, y / n, z / n
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    return [[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]
 
 
 class StateEstimator:
@@ -175,54 +186,63 @@ class StateEstimator:
         fts = (s.ft_left, s.ft_right)
         fz = (float(fts[0].force[2]), float(fts[1].force[2]))
         self._update_contact(fz, s.t)
-        R_imu = _quat_to_rot(s.imu.quat_wxyz)
+        R_rows = _quat_to_rows(s.imu.quat_wxyz)
+        R_imu = np.array(R_rows)
         # kinematic pelvis orientation: the reference sole flat, yaw from the IMU
-        yaw = math.atan2(float(R_imu[1, 0]), float(R_imu[0, 0]))
+        yaw = math.atan2(R_rows[1][0], R_rows[0][0])
         cy, sy = math.cos(yaw), math.sin(yaw)
         Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-        R_kin = Rz @ kin.foot_rot[self.ref].T
-        pelvis = np.array(self.ref_pos) - R_kin @ kin.foot_pos[self.ref]
+        # ndarray.dot throughout: `@`'s BLAS call (the same floats) without its ufunc overhead
+        R_kin = Rz.dot(kin.foot_rot[self.ref].T)
+        ref_a = np.array(self.ref_pos)
+        pelvis = ref_a - R_kin.dot(kin.foot_pos[self.ref])
         feet = [None, None]
         feet[self.ref] = self.ref_pos
         o = 1 - self.ref
         # the other foot relative to the reference foot, rotated by the measured pelvis
         # orientation (robust to the reference sole rolling on an edge) ...
-        fo = np.array(self.ref_pos) + R_imu @ (kin.foot_pos[o] - kin.foot_pos[self.ref])
-        fo_t = (float(fo[0]), float(fo[1]), float(fo[2]))
+        fo = ref_a + R_imu.dot(kin.foot_pos[o] - kin.foot_pos[self.ref])
+        fo_t = tuple(fo.tolist())
         feet[o] = self._anchor_other(o, fo_t, self.contact[o] if standing is None else standing[o], s.t)
-        com_k = pelvis + R_kin @ kin.com
+        com_k = pelvis + R_kin.dot(kin.com)
         if self._switch_reference(o, fz, s.t):
-            # the new reference is loaded and flat: its kinematic position is the best
-            # value of its anchor
-            self.ref, self.ref_pos = o, fo_t
-            self.anchor[o] = fo_t
-            self._anchor_settled[o] = True
             feet[o] = fo_t
-            R_kin = Rz @ kin.foot_rot[o].T
-            pelvis = np.array(self.ref_pos) - R_kin @ kin.foot_pos[o]
-            com_k = pelvis + R_kin @ kin.com
-        feet_rot = [R_imu @ kin.foot_rot[0], R_imu @ kin.foot_rot[1]]
+            R_kin, ref_a, com_k = self._take_reference(o, fo_t, Rz, kin)
+        feet_rot = [R_imu.dot(kin.foot_rot[0]), R_imu.dot(kin.foot_rot[1])]
+        feet_rows = (feet_rot[0].tolist(), feet_rot[1].tolist())
         # (all soles through the IMU: a reference sole resting on an edge is not flat)
-        zmp, zmp_z, loaded = self._measured_zmp(fts, feet, feet_rot, com_k)
+        zmp, zmp_z, loaded = self._measured_zmp(fts, feet, feet_rows, com_k)
         if p.zmp_pivot:
             # eq. 20 as printed: the kinematic COM rotated about the measured ZMP by R_gyro
-            Rg = R_imu @ R_kin.T
+            Rg = R_imu.dot(R_kin.T)
             piv = np.array((zmp[0], zmp[1], zmp_z)) if loaded else com_k
-            com = piv + Rg @ (com_k - piv)
+            com = piv + Rg.dot(com_k - piv)
         else:
             # eq. 20 with the pivot at the reference sole: COM = P_ref + R_imu (COM_b - P_ref,b)
             # (= R_gyro applied to the kinematic COM about the reference sole). Identical
             # for a flat sole; continuous when the reference switches to a foot that is
             # not yet flat, where the ZMP pivot jumps the estimate by tilt x lever.
-            com = np.array(self.ref_pos) + R_imu @ (kin.com - kin.foot_pos[self.ref])
-        comt = (float(com[0]), float(com[1]), float(com[2]))
+            com = ref_a + R_imu.dot(kin.com - kin.foot_pos[self.ref])
+        comt = tuple(com.tolist())
         pos, vel = self._kalman(comt, zmp if loaded else (comt[0], comt[1]))
         w = self.w
         cp = (pos[0] + vel[0] / w, pos[1] + vel[1] / w)
         self.last_zmp = zmp
         return Estimate((pos[0], pos[1], comt[2]), (vel[0], vel[1]), cp, zmp, fz,
                         (self.contact[0], self.contact[1]), self.ref, (feet[0], feet[1]), feet_rot,
-                        R_imu, (float(com_k[0]), float(com_k[1]), float(com_k[2])))
+                        R_imu, tuple(com_k.tolist()), feet_rows, R_rows)
+
+    def _take_reference(self, o: int, fo_t: Vec3, Rz: np.ndarray, kin: KinematicState):
+        """Foot `o` becomes the reference: it is loaded and flat, so its kinematic position
+        `fo_t` is the best value of its anchor. Returns R_kin, the reference position and
+        the kinematic COM from it."""
+        self.ref, self.ref_pos = o, fo_t
+        self.anchor[o] = fo_t
+        self._anchor_settled[o] = True
+        R_kin = Rz.dot(kin.foot_rot[o].T)
+        ref_a = np.array(self.ref_pos)
+        pelvis = ref_a - R_kin.dot(kin.foot_pos[o])
+        return R_kin, ref_a, pelvis + R_kin.dot(kin.com)
 
     def _update_contact(self, fz: tuple[float, float], t: float) -> None:
         """Contact per foot from its normal force `fz` (N), with hysteresis."""
@@ -259,9 +279,10 @@ class StateEstimator:
                      and t - self.contact_since[o] >= p.settle_s)
                     or not self.contact[self.ref] and self.contact[o])
 
-    def _measured_zmp(self, fts, feet, feet_rot, com_k) -> tuple[tuple[float, float], float, bool]:
-        """(ZMP xy, its height, loaded) from both soles' CoPs, force-weighted; the
-        kinematic COM's xy when the soles carry less than `contact_on_n`."""
+    def _measured_zmp(self, fts, feet, feet_rows, com_k) -> tuple[tuple[float, float], float, bool]:
+        """(ZMP xy, its height, loaded) from both soles' CoPs (`feet_rows`: the soles'
+        rotations as nested lists), force-weighted; the kinematic COM's xy when the soles
+        carry less than `contact_on_n`."""
         p = self.p
         zx = zy = ztot = 0.0
         zz = 0.0
@@ -269,7 +290,7 @@ class StateEstimator:
             cx, cy_, f = sole_cop(fts[k], p.ft_height)
             cx -= p.ft_behind_sole_center      # relative to the sole centre
             if f > 0.0:
-                R = feet_rot[k].tolist()
+                R = feet_rows[k]
                 wx = feet[k][0] + R[0][0] * cx + R[0][1] * cy_
                 wy = feet[k][1] + R[1][0] * cx + R[1][1] * cy_
                 zx += f * wx
@@ -286,12 +307,29 @@ class StateEstimator:
         eq. 20 COM `comt`, input the ZMP `u`: (filtered COM xy, COM velocity xy)."""
         if self.x is None:
             self.x = [[comt[0]] + [0.0] * (self.nx - 1), [comt[1]] + [0.0] * (self.nx - 1)]
-        A, B, K, n = self._A, self._B, self._K, self.nx
-        vel = [0.0, 0.0]
-        for a in (0, 1):
-            xs = self.x[a]
-            pred = [sum(A[i][j] * xs[j] for j in range(n)) + B[i] * u[a] for i in range(n)]
-            r_ = comt[a] - pred[0]
-            self.x[a] = [pred[i] + K[i] * r_ for i in range(n)]
-            vel[a] = self.x[a][1]
-        return (self.x[0][0], self.x[1][0]), vel
+        step = _kalman_step2 if self.nx == 2 else _kalman_step3
+        A, B, K = self._A, self._B, self._K
+        x = self.x
+        x[0] = step(A, B, K, x[0], u[0], comt[0])
+        x[1] = step(A, B, K, x[1], u[1], comt[1])
+        return (x[0][0], x[1][0]), [x[0][1], x[1][1]]
+
+
+# One axis of the LIP Kalman filter with a steady-state gain: predict x' = A x + B u,
+# correct by K (z - x'_0). Unrolled for 2 and 3 states (the operation order of a
+# left-to-right sum starting at 0.0, as Python's `sum` does: the same floats).
+def _kalman_step2(A, B, K, xs, u, z) -> list[float]:
+    x0, x1 = xs
+    p0 = 0.0 + A[0][0] * x0 + A[0][1] * x1 + B[0] * u
+    p1 = 0.0 + A[1][0] * x0 + A[1][1] * x1 + B[1] * u
+    r = z - p0
+    return [p0 + K[0] * r, p1 + K[1] * r]
+
+
+def _kalman_step3(A, B, K, xs, u, z) -> list[float]:
+    x0, x1, x2 = xs
+    p0 = 0.0 + A[0][0] * x0 + A[0][1] * x1 + A[0][2] * x2 + B[0] * u
+    p1 = 0.0 + A[1][0] * x0 + A[1][1] * x1 + A[1][2] * x2 + B[1] * u
+    p2 = 0.0 + A[2][0] * x0 + A[2][1] * x1 + A[2][2] * x2 + B[2] * u
+    r = z - p0
+    return [p0 + K[0] * r, p1 + K[1] * r, p2 + K[2] * r]

@@ -21,7 +21,7 @@ def tilt_of(R) -> tuple[float, float]:
 
 def sole(est: Estimate, f: int) -> tuple:
     """A foot of the support polygon: (sole centre xy, yaw rounded to mrad)."""
-    return est.feet[f][:2], round(yaw_of(est.feet_rot[f]), 3)
+    return est.feet[f][:2], round(yaw_of(est.feet_rot_rows[f]), 3)
 
 
 def both_soles(est: Estimate) -> list:

@@ -56,11 +56,16 @@ def convex_hull(points: list[Point]) -> list[Point]:
 
 
 def contains(poly: list[Point], p: Point) -> bool:
-    n = len(poly)
-    for i in range(n):
-        a, b = poly[i], poly[(i + 1) % n]
-        if (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]) < -1e-12:
+    """p on or left of every edge (a, b) of the counter-clockwise polygon (it runs every
+    tick: unpacked floats, the closing edge first)."""
+    if not poly:
+        return True
+    px, py = p
+    ax, ay = poly[-1]
+    for bx, by in poly:
+        if (bx - ax) * (py - ay) - (by - ay) * (px - ax) < -1e-12:
             return False
+        ax, ay = bx, by
     return True
 
 

@@ -44,6 +44,7 @@ from robot.types import JOINT_NAMES
 from . import protocol as p
 
 INTERFACES = ("socketcan", "virtual", "udp_multicast")
+LAYOUTS = ("per_joint", "grouped")
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,12 @@ class ProtocolSpec:
 
     watchdog_ms: float = 20.0       # 1..1000
     status_rate_hz: float = 10.0    # 0.1..100, heartbeat per motor
+    layout: str = "per_joint"       # LAYOUTS: one frame per device and part, or the
+    #                                 grouped CAN FD frames (drivers/PROTOCOL.md)
+
+    @property
+    def grouped(self) -> bool:
+        return self.layout == "grouped"
 
 
 @dataclass(frozen=True)
@@ -143,7 +150,8 @@ class BusConfig:
         """A copy on python-can ``virtual`` with channels ``{prefix}-{bus name}``
         (one process only; use a unique prefix per test)."""
         buses = tuple(dataclasses.replace(b, interface="virtual", channel=f"{prefix}-{b.name}",
-                                          port=None, receive_own_messages=receive_own_messages)
+                                          port=None, receive_own_messages=receive_own_messages,
+                                          **dict.fromkeys(SOCKETCAN_LINK))   # kernel's only
                       for b in self.buses)
         return _validated(dataclasses.replace(self, buses=buses))
 
@@ -168,7 +176,7 @@ LIMITS: dict[str, tuple] = {
     "bus.restart_ms": (0, 60000, "ms (0 = stay bus-off until restarted by hand)"),
     "bus.txqueuelen": (10, 100000, "frames"),
 }
-CHOICES = {"bus.interface": INTERFACES}
+CHOICES = {"bus.interface": INTERFACES, "protocol.layout": LAYOUTS}
 SOCKETCAN_LINK = ("sample_point", "data_sample_point", "restart_ms", "txqueuelen")
 
 
@@ -184,7 +192,7 @@ def parse_bus_config(data: dict[str, Any], source: str = "<dict>") -> BusConfig:
         raise ConfigError(f"{source}: {extra[0]}: unknown field "
                           "(allowed: bus, complete, host, protocol)")
     proto = build(ProtocolSpec, data.get("protocol", {}), LIMITS, source, "protocol.",
-                  defaults=True)
+                  choices=CHOICES, defaults=True)
     host = build(HostSpec, data.get("host", {}), LIMITS, source, "host.", defaults=True)
     raw_buses = data.get("bus")
     if not isinstance(raw_buses, list) or not raw_buses:
@@ -273,6 +281,11 @@ def _validated(cfg: BusConfig) -> BusConfig:
             if s not in p.IMU_NODES:
                 raise ConfigError(f"{src}: {w}.imu: unknown IMU {s!r} "
                                   f"(one of {', '.join(p.IMU_NODES)})")
+    if cfg.protocol.layout not in LAYOUTS:
+        raise ConfigError(f"{src}: protocol.layout = {cfg.protocol.layout!r}: must be one "
+                          f"of {' | '.join(LAYOUTS)}")
+    if cfg.protocol.grouped:
+        _check_grouped(cfg)
     seen: dict[str, str] = {}
     for d in cfg.devices:
         if d.label in seen:
@@ -287,3 +300,25 @@ def _validated(cfg: BusConfig) -> BusConfig:
             raise ConfigError(f"{src}: devices missing from every bus: {', '.join(missing)} "
                               "(set complete = false for a partial bench setup)")
     return cfg
+
+
+def _check_grouped(cfg: BusConfig) -> None:
+    """The grouped layout's frames are CAN FD (16 / 24 bytes), and a board's one frame
+    carries its 3 motors, so they share a bus."""
+    src = cfg.source
+    for b in cfg.buses:
+        if (b.motors or b.ft or b.imu) and not b.fd:
+            raise ConfigError(f"{src}: bus[{b.name}].fd = false: protocol.layout = "
+                              "\"grouped\" needs fd = true on every bus with a device "
+                              "(its frames are 16 and 24 bytes; classical CAN carries 8)")
+    bus_of = {j: b.name for b in cfg.buses for j in b.motors}
+    for board, joints in p.BOARD_SLOTS.items():
+        buses = {bus_of.get(j) for j in joints}
+        if buses == {None}:
+            continue
+        if len(buses) != 1:
+            where = ", ".join(f"{j} on {bus_of[j]!r}" if j in bus_of else f"{j} on no bus"
+                              for j in joints)
+            raise ConfigError(f"{src}: motors: board {board!r} spans buses ({where}): "
+                              "protocol.layout = \"grouped\" needs a board's 3 motors "
+                              "on one bus")

@@ -14,13 +14,15 @@ from .bus_config import BusSpec
 from .devices import Device, MotorDriver, Part
 from .errors import BusState, CtrlStatus, ErrClass, decode_error_frame
 from .frame_io import frame_io
+from .grouped_layout import Group, feedback_groups
 from .health import BusStats
 
 
 class BusIo:
     """One bus: its python-can handle, its devices' id table and its counters."""
 
-    def __init__(self, spec: BusSpec, bus: can.BusABC, devices: list[Device]):
+    def __init__(self, spec: BusSpec, bus: can.BusABC, devices: list[Device],
+                 grouped: bool = False):
         self.name = spec.name
         self.bus = bus
         self.fd = spec.fd
@@ -33,11 +35,14 @@ class BusIo:
         self.recv = self.fio.recv
         self.send_sync = self.fio.sender(p.SYNC_ID, p.SYNC.dlc)
         self.devices = devices
-        self.parts: dict[int, tuple[Device, Part]] = {
+        # per_joint: one frame per device part; grouped: one frame per Group
+        # (``drivers.grouped_layout``), each slot a device part
+        self.parts: dict[int, tuple[Device, Part]] = {} if grouped else {
             part.arbitration_id: (d, part) for d in devices for part in d.parts}
+        self.groups: dict[int, Group] = feedback_groups(devices) if grouped else {}
         self.status_ids: dict[int, MotorDriver] = {
             d.status_id: d for d in devices if isinstance(d, MotorDriver)}
-        self.expected = sum(len(d.parts) for d in devices)
+        self.expected = len(self.groups) if grouped else sum(len(d.parts) for d in devices)
         self.accepted: dict[int, bytes] = {}   # part id -> data of the last accepted frame
         self.versions: dict[tuple[int, int], set[bytes]] = {}  # conflict path only
         self.missing = 0

@@ -2,7 +2,9 @@
 
 For the frames actually sent per tick (SYNC, one command and one feedback per
 motor, two F/T frames, three IMU frames, plus the motors' status frames averaged
-over their period; mode/clear/tare/e-stop are event frames outside the budget):
+over their period; mode/clear/tare/e-stop are event frames outside the budget; in
+the grouped layout one BOARD_CMD and one BOARD_FB per board, one FT_WRENCH per F/T,
+one IMU_ALL):
 
 - classical CAN, 11-bit id, n data bytes, worst-case bit stuffing::
 
@@ -89,6 +91,7 @@ class LoadReport:
     max_load_pct: float
     max_peak_load_pct: float
     limit_pct: float
+    layout: str = "per_joint"
 
     @property
     def ok(self) -> bool:
@@ -100,10 +103,24 @@ class LoadReport:
         return d
 
 
-def tick_frames(bus: BusSpec, rate_hz: float, status_rate_hz: float) -> list[tuple[str, int, float]]:
-    """(kind, dlc, frames per tick) sent on ``bus`` every tick, on average."""
+def tick_frames(bus: BusSpec, rate_hz: float, status_rate_hz: float,
+                grouped: bool = False) -> list[tuple[str, int, float]]:
+    """(kind, dlc, frames per tick) sent on ``bus`` every tick, on average (``grouped``:
+    the grouped CAN FD layout's frames, drivers/PROTOCOL.md)."""
     n_motor, n_ft, n_imu = len(bus.motors), len(bus.ft), len(bus.imu)
     out = [("sync", p.SYNC.dlc, 1.0)]
+    if grouped:
+        n_board = len({p.BOARD_OF_JOINT[j] for j in bus.motors})
+        if n_motor:
+            out += [("board_cmd", p.BOARD_CMD.dlc, float(n_board)),
+                    ("board_fb", p.BOARD_FB.dlc, float(n_board)),
+                    ("motor_status", p.MOTOR_STATUS.dlc,
+                     n_motor * min(1.0, status_rate_hz / rate_hz))]
+        if n_ft:
+            out.append(("ft_wrench", p.FT_WRENCH.dlc, float(n_ft)))
+        if n_imu:
+            out.append(("imu_all", p.IMU_ALL.dlc, float(n_imu)))
+        return out
     if n_motor:
         out += [("motor_cmd", p.MOTOR_CMD.dlc, float(n_motor)),
                 ("motor_fb", p.MOTOR_FB.dlc, float(n_motor)),
@@ -117,12 +134,13 @@ def tick_frames(bus: BusSpec, rate_hz: float, status_rate_hz: float) -> list[tup
     return out
 
 
-def bus_load(bus: BusSpec, rate_hz: float, status_rate_hz: float) -> BusLoad:
+def bus_load(bus: BusSpec, rate_hz: float, status_rate_hz: float,
+             grouped: bool = False) -> BusLoad:
     frames = []
     busy = 0.0
     peak_busy = 0.0
     peak_frames = 0
-    for kind, dlc, per_tick in tick_frames(bus, rate_hz, status_rate_hz):
+    for kind, dlc, per_tick in tick_frames(bus, rate_hz, status_rate_hz, grouped):
         t = frame_time_s(dlc, bus)
         frames.append(FrameLoad(kind, dlc, round(per_tick, 4), round(t * 1e6, 3)))
         busy += per_tick * t
@@ -139,13 +157,15 @@ def bus_load(bus: BusSpec, rate_hz: float, status_rate_hz: float) -> BusLoad:
 def load_report(cfg: BusConfig, rate_hz: float, limit_pct: float = LIMIT_PCT) -> LoadReport:
     if not rate_hz > 0:
         raise ValueError(f"rate_hz = {rate_hz}: must be > 0")
-    buses = tuple(bus_load(b, rate_hz, cfg.protocol.status_rate_hz) for b in cfg.buses)
+    buses = tuple(bus_load(b, rate_hz, cfg.protocol.status_rate_hz, cfg.protocol.grouped)
+                  for b in cfg.buses)
     return LoadReport(rate_hz, buses, max(b.load_pct for b in buses),
-                      max(b.peak_load_pct for b in buses), limit_pct)
+                      max(b.peak_load_pct for b in buses), limit_pct, cfg.protocol.layout)
 
 
 def format_report(r: LoadReport) -> str:
-    lines = [f"bus load at {r.rate_hz:g} Hz (worst-case stuffing; limit {r.limit_pct:g} %)",
+    lines = [f"bus load at {r.rate_hz:g} Hz (worst-case stuffing; limit {r.limit_pct:g} %)"
+             + (f", {r.layout} layout" if r.layout != "per_joint" else ""),
              f"{'bus':<14}{'rate':>10}{'frames/tick':>13}{'us/tick':>10}{'load %':>9}"
              f"{'peak %':>9}"]
     for b in r.buses:
@@ -156,7 +176,8 @@ def format_report(r: LoadReport) -> str:
                  + ("OK" if r.ok else f"OVER the {r.limit_pct:g} % budget"))
     if not r.ok:
         lines.append("  to fit: more buses (fewer motors per bus), or CAN FD 1/5 Mbit/s "
-                     "(config/buses_fd.toml), or pack several joints per FD frame")
+                     "(config/buses_fd.toml), or the grouped FD layout "
+                     "(config/buses_fd_grouped.toml)")
     return "\n".join(lines)
 
 

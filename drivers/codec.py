@@ -406,6 +406,13 @@ UNPACKERS: dict[str, Callable[[bytes], tuple]] = {
 _KIND_BY_FUNC: dict[int, str] = {int(f.func): f.kind for f in p.FRAMES if f.func != p.Func.NMT}
 
 
+# grouped layout (CAN FD): its frames' codec is drivers.grouped_codec; their ids here
+_GROUPED_KIND_BY_ID: dict[int, str] = {
+    p.frame_id(p.Func.BOARD_CMD, n): "board_cmd" for n in p.BOARD_NODES.values()}
+_GROUPED_KIND_BY_ID.update({p.frame_id(p.Func.GROUPED_FB, n): k
+                            for k, nodes in p.GROUPED_FB_NODES.items() for n in nodes})
+
+
 def kind_of(arbitration_id: int) -> str:
     """Frame kind of an 11-bit id; ``FrameError`` if the id is not in the protocol."""
     if not 0 <= arbitration_id <= 0x7FF:
@@ -415,7 +422,7 @@ def kind_of(arbitration_id: int) -> str:
     if arbitration_id == p.ESTOP_ID:
         return "estop"
     func, node = p.split_id(arbitration_id)
-    kind = _KIND_BY_FUNC.get(func)
+    kind = _KIND_BY_FUNC.get(func) or _GROUPED_KIND_BY_ID.get(arbitration_id)
     if kind is None or node == 0:
         raise FrameError(f"id 0x{arbitration_id:03X}: unknown function code {func} "
                          f"or node {node}")
@@ -438,4 +445,8 @@ def decode(arbitration_id: int, data: bytes, is_extended_id: bool = False,
     if is_remote_frame:
         raise FrameError(f"id 0x{arbitration_id:X}: remote frames are not in the protocol")
     kind = kind_of(arbitration_id)
-    return Decoded(kind, arbitration_id & p.NODE_MASK, DECODERS[kind](bytes(data)))
+    dec = DECODERS.get(kind)
+    if dec is None:                 # a grouped layout frame (slow path: tools, tests)
+        from .grouped_codec import GROUPED_DECODERS
+        dec = GROUPED_DECODERS[kind]
+    return Decoded(kind, arbitration_id & p.NODE_MASK, dec(bytes(data)))

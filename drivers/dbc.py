@@ -15,6 +15,9 @@ from pathlib import Path
 
 import cantools
 from cantools.database.can import Database, Message, Node, Signal
+from cantools.database.can.attribute import Attribute
+from cantools.database.can.attribute_definition import AttributeDefinition
+from cantools.database.can.formats.dbc_specifics import DbcSpecifics
 from cantools.database.conversion import BaseConversion
 
 from . import protocol as p
@@ -35,9 +38,27 @@ def _signal(f: p.FieldSpec, receiver: str) -> Signal:
 def _message(spec: p.FrameSpec, node: int, suffix: str, sender: str,
              receiver: str) -> Message:
     name = spec.kind.upper() + (f"_{suffix}" if suffix else "")
+    fd = {"is_fd": True} if spec.slots else {}      # the grouped layout's CAN FD frames
     return Message(frame_id=p.frame_id(spec.func, node), name=name, length=spec.dlc,
                    signals=[_signal(f, receiver) for f in spec.fields], comment=spec.comment,
-                   senders=[sender], strict=True)
+                   senders=[sender], strict=True, **fd)
+
+
+def grouped_messages() -> tuple[list[Node], list[Message]]:
+    """The grouped layout's messages: BOARD_CMD / BOARD_FB per board (a DBC node of
+    its own), FT_WRENCH per F/T sensor, IMU_ALL per IMU."""
+    nodes, messages = [], []
+    for board, node in p.BOARD_NODES.items():
+        name = f"BOARD_{board.upper()}"
+        nodes.append(Node(name, comment=f"node id {node}: motor board of "
+                                         f"{', '.join(p.BOARD_SLOTS[board])}"))
+        messages += [_message(p.BOARD_CMD, node, board.upper(), "HOST", name),
+                     _message(p.BOARD_FB, node, board.upper(), name, "HOST")]
+    for side, node in p.FT_NODES.items():
+        messages.append(_message(p.FT_WRENCH, node, side.upper(), f"FT_{side.upper()}", "HOST"))
+    for imu, node in p.IMU_NODES.items():
+        messages.append(_message(p.IMU_ALL, node, imu.upper(), f"IMU_{imu.upper()}", "HOST"))
+    return nodes, messages
 
 
 def device_nodes() -> list[tuple[str, str, int, tuple[p.FrameSpec, ...]]]:
@@ -63,8 +84,21 @@ def build_database() -> Database:
             sender, receiver = ("HOST", dbc_node) if spec.sender == "host" \
                 else (dbc_node, "HOST")
             messages.append(_message(spec, node, suffix, sender, receiver))
+    g_nodes, g_messages = grouped_messages()
+    nodes += g_nodes
+    messages += g_messages
     messages.sort(key=lambda m: m.frame_id)
-    return Database(messages=messages, nodes=nodes, version="hubo-can-1", strict=True)
+    return Database(messages=messages, nodes=nodes, version="hubo-can-1", strict=True,
+                    dbc_specifics=_fd_specifics())
+
+
+def _fd_specifics() -> DbcSpecifics:
+    """``BusType "CAN FD"``: cantools then writes (and reads back) ``VFrameFormat`` =
+    StandardCAN_FD on the grouped layout's messages; the others stay StandardCAN."""
+    bus_type = AttributeDefinition("BusType", default_value="CAN", kind=None,
+                                   type_name="STRING")
+    return DbcSpecifics(attributes={"BusType": Attribute("CAN FD", bus_type)},
+                        attribute_definitions={"BusType": bus_type})
 
 
 def render() -> str:
@@ -95,6 +129,18 @@ def frame_tables() -> str:
                                 if x.choices else "")
             out.append(f"| {x.name} | {x.start}..{x.start + x.length - 1} | {typ} | {res} "
                        f"| {rng} | {x.unit} | {note} |")
+        out.append("")
+    for f in p.GROUPED_FRAMES:
+        nodes = p.BOARD_NODES.values() if f.kind == "board_cmd" else p.GROUPED_FB_NODES[f.kind]
+        ids = ", ".join(f"0x{p.frame_id(f.func, n):03X}" for n in nodes)
+        dest = "devices" if f.sender == "host" else "host"
+        out += [f"### `{f.kind}` — ids {ids}, CAN FD dlc {f.dlc}, {f.sender} → {dest}", "",
+                f"{f.comment}. Slot i's fields are named `<field>_i` in the DBC.", "",
+                "| slot | bits | payload |", "|---|---|---|"]
+        at = 0
+        for i, s in enumerate(f.slots):
+            out.append(f"| {i} | {at}..{at + 8 * s.dlc - 1} | `{s.kind}` |")
+            at += 8 * s.dlc
         out.append("")
     return "\n".join(out) + "\n"
 

@@ -30,6 +30,9 @@ from .bus_config import DeviceSpec
 
 _MODE_MASK = int(p.FbStatus.MODE_MASK)
 NEVER_TICK = -(1 << 30)       # a tick long before the first: "never sent"
+# A frame is compared with the one accepted for its part only while that is recent
+# (the 8-bit counter repeats every 256 ticks).
+CONFLICT_AGE = 128
 _FB_FAULT = int(p.FbStatus.FAULT)
 _FAULT_LATCHED = int(p.StatusFlags.FAULT_LATCHED)
 

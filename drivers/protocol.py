@@ -15,6 +15,11 @@ Id layout (classical CAN, 11-bit identifiers)::
 - functions 1..7 (ids 0x080..0x3FF) are host -> device commands;
 - functions 8..15 (ids 0x400..0x7FF) are device -> host feedback, so bit 10 alone
   tells a command (or a bus's own echo) from feedback.
+
+The grouped layout (CAN FD, ``[protocol] layout = "grouped"``) adds frames that carry
+several of the frames above concatenated, each slot bit for bit its frame's payload:
+BOARD_CMD (function 5) to a motor board, and BOARD_FB, FT_WRENCH, IMU_ALL (function
+15, told apart by the node: boards 0x40.., F/T 0x20.., IMU 0x30).
 """
 from __future__ import annotations
 
@@ -43,6 +48,8 @@ class Func(enum.IntEnum):
     IMU_QUAT = 0xC
     IMU_GYRO = 0xD
     IMU_ACCEL = 0xE
+    BOARD_CMD = 0x5    # grouped layout: host -> motor board
+    GROUPED_FB = 0xF   # grouped layout: BOARD_FB / FT_WRENCH / IMU_ALL (by node)
 
 
 ESTOP_ID = 0x000
@@ -76,6 +83,16 @@ def is_feedback_id(arbitration_id: int) -> bool:
 MOTOR_NODES: dict[str, int] = {name: i + 1 for i, name in enumerate(JOINT_NAMES)}
 FT_NODES: dict[str, int] = {"left": 0x20, "right": 0x21}
 IMU_NODES: dict[str, int] = {"pelvis": 0x30}
+
+
+# Motor boards of the grouped layout: one board drives the 3 motors of a leg segment,
+# in this slot order. Board nodes are a free range of the node map.
+BOARD_SLOTS: dict[str, tuple[str, ...]] = {
+    f"{s}_{seg}": tuple(f"{s}_{j}" for j in joints) for s in ("l", "r")
+    for seg, joints in (("hip", ("hip_yaw", "hip_roll", "hip_pitch")),
+                        ("shank", ("knee", "ankle_pitch", "ankle_roll")))}
+BOARD_NODES: dict[str, int] = {name: 0x40 + i for i, name in enumerate(BOARD_SLOTS)}
+BOARD_OF_JOINT: dict[str, str] = {j: b for b, js in BOARD_SLOTS.items() for j in js}
 
 
 class Fault(enum.IntEnum):
@@ -155,6 +172,20 @@ class FrameSpec:
     fields: tuple[FieldSpec, ...]
     sender: str        # "host" or "device"
     comment: str
+    slots: tuple["FrameSpec", ...] = ()   # grouped frame: these payloads concatenated
+
+
+def grouped(kind: str, func: int, slots: tuple[FrameSpec, ...], sender: str,
+            comment: str) -> FrameSpec:
+    """A grouped frame: the payloads of ``slots`` concatenated, slot i's fields named
+    ``<field>_<i>`` at bit ``64 i + start`` (so each slot is its frame bit for bit)."""
+    fields = []
+    at = 0
+    for i, s in enumerate(slots):
+        fields += [FieldSpec(f"{f.name}_{i}", at + f.start, f.length, f.signed, f.scale,
+                             f.unit, f.comment, f.choices) for f in s.fields]
+        at += 8 * s.dlc
+    return FrameSpec(kind, func, at // 8, tuple(fields), sender, comment, slots)
 
 
 def _counter(start: int, length: int = 8) -> FieldSpec:
@@ -250,6 +281,24 @@ FRAMES: tuple[FrameSpec, ...] = (SYNC, ESTOP, MOTOR_CMD, MOTOR_MODE, CLEAR_FAULT
                                  MOTOR_FB, MOTOR_STATUS, FT_FORCE, FT_TORQUE,
                                  IMU_QUAT, IMU_GYRO, IMU_ACCEL)
 FRAME_BY_KIND: dict[str, FrameSpec] = {f.kind: f for f in FRAMES}
+
+# Grouped layout (CAN FD lengths 24 / 16 / 24 bytes).
+BOARD_CMD = grouped("board_cmd", Func.BOARD_CMD, (MOTOR_CMD,) * 3, "host",
+                    "Motor board command: the MOTOR_CMD of each of the board's 3 motors, "
+                    "in slot order")
+BOARD_FB = grouped("board_fb", Func.GROUPED_FB, (MOTOR_FB,) * 3, "device",
+                   "Motor board feedback on every SYNC: the MOTOR_FB of each of its 3 "
+                   "motors, in slot order")
+FT_WRENCH = grouped("ft_wrench", Func.GROUPED_FB, (FT_FORCE, FT_TORQUE), "device",
+                    "F/T wrench on every SYNC: FT_FORCE then FT_TORQUE")
+IMU_ALL = grouped("imu_all", Func.GROUPED_FB, (IMU_QUAT, IMU_GYRO, IMU_ACCEL), "device",
+                  "IMU sample on every SYNC: IMU_QUAT, IMU_GYRO, IMU_ACCEL")
+GROUPED_FRAMES: tuple[FrameSpec, ...] = (BOARD_CMD, BOARD_FB, FT_WRENCH, IMU_ALL)
+GROUPED_BY_KIND: dict[str, FrameSpec] = {f.kind: f for f in GROUPED_FRAMES}
+# function 15 is shared: the node says which grouped feedback frame an id is
+GROUPED_FB_NODES: dict[str, tuple[int, ...]] = {
+    "board_fb": tuple(BOARD_NODES.values()), "ft_wrench": tuple(FT_NODES.values()),
+    "imu_all": tuple(IMU_NODES.values())}
 
 # Which frames each device class uses (per node).
 MOTOR_FRAMES = (MOTOR_CMD, MOTOR_MODE, CLEAR_FAULT, MOTOR_FB, MOTOR_STATUS)

@@ -40,6 +40,10 @@ another without a latched fault (a MOTOR_MODE from someone else, a restarted dri
 or one that has not taken the request after ``2 * mode_retry_ticks`` (the request and
 one retry each had a full retry period, so one lost frame is not enough).
 
+With ``[protocol] layout = "grouped"`` (CAN FD) ``write`` sends one BOARD_CMD per motor
+board and the drain expects the grouped feedback frames, each slot dispatched to its
+device's bookkeeping (``drivers.grouped_layout``); the per_joint layout is unchanged.
+
 Per tick the fixed frames (SYNC per bus, each motor's command) go through senders
 bound once (``FrameIO.sender``), the commands are encoded from plain floats
 (``ndarray.tolist()``: a numpy scalar is slow to access and makes the codec's
@@ -62,9 +66,10 @@ from . import codec
 from . import protocol as p
 from .bus_config import BusConfig
 from .bus_io import BusIo
-from .devices import NEVER_TICK, Device, FtSensor, Imu, MotorDriver, make_device
+from .devices import CONFLICT_AGE, NEVER_TICK, Device, FtSensor, Imu, MotorDriver, make_device
 from .factory import close_buses, open_buses
 from .frame import F_ERROR, F_EXTENDED, R_EXTENDED
+from .grouped_layout import board_commands, on_group_frame
 from .health import BusHealth, bus_health, conflict_reason, mode_mismatch
 
 
@@ -72,9 +77,7 @@ POLL_SAFETY_DEADLINE_S = 10.0
 # A latched bus conflict clears on clear_faults only after this many ticks without a
 # conflicting frame (an impostor that pauses less than that is still there).
 CONFLICT_QUIET_TICKS = 50
-# A frame is compared with the one accepted for its part only while that is recent
-# (the 8-bit counter repeats every 256 ticks).
-_CONFLICT_AGE = 128
+_CONFLICT_AGE = CONFLICT_AGE
 _MODE_MASK = int(p.FbStatus.MODE_MASK)      # plain ints: IntFlag operations are slow
 _SYNC_COUNTER_MASK = p.field(p.SYNC, "counter").raw_max         # 8-bit SYNC counter
 _CMD_COUNTER_MASK = p.field(p.MOTOR_CMD, "counter").raw_max     # MOTOR_CMD: mod 16
@@ -111,7 +114,7 @@ class RobotBus:
         for spec in cfg.buses:
             devs = [make_device(d) for d in spec.devices]
             self.devices += devs
-            self._io.append(BusIo(spec, self._raw[spec.name], devs))
+            self._io.append(BusIo(spec, self._raw[spec.name], devs, cfg.protocol.grouped))
         self.motors: list[MotorDriver | None] = [None] * N_JOINTS
         self._motor_io: list[tuple[MotorDriver, BusIo]] = []
         for io in self._io:
@@ -120,8 +123,16 @@ class RobotBus:
                     self.motors[d.index] = d
                     self._motor_io.append((d, io))
         # per motor: (driver, bus, joint index, bound command sender)
-        self._cmd_tx = [(m, io, m.index, io.fio.sender(m.cmd_id, p.MOTOR_CMD.dlc))
+        # (grouped layout: no per-motor sender; one BOARD_CMD per board of the slots'
+        # payloads, by index into _cmd_tx)
+        grouped = cfg.protocol.grouped
+        self._cmd_tx = [(m, io, m.index,
+                         None if grouped else io.fio.sender(m.cmd_id, p.MOTOR_CMD.dlc))
                         for m, io in self._motor_io]
+        self._board_tx = []     # (bus, slot indices, bound BOARD_CMD sender)
+        for arb, idx in board_commands([m for m, _ in self._motor_io]) if grouped else ():
+            io = self._motor_io[idx[0]][1]          # a board's motors share its bus
+            self._board_tx.append((io, idx, io.fio.sender(arb, p.BOARD_CMD.dlc)))
         self._all_motors = all(m is not None for m in self.motors)
         self.ft: dict[str, tuple[FtSensor, BusIo]] = {
             d.side: (d, io) for io in self._io for d in io.devices if isinstance(d, FtSensor)}
@@ -210,8 +221,15 @@ class RobotBus:
                     m.mode_sent_tick = tick
             elif not m.mode_confirmed and m.age_ticks == 0 and m.ever_fresh:
                 m.mode_confirmed = True      # this tick's feedback shows the request
+            if send is None:
+                continue                     # grouped layout: the board frames below
             try:
                 send(payload, t)
+            except can.CanError as exc:
+                io.send_failed(exc)
+        for io, idx, send in self._board_tx:
+            try:
+                send(b"".join([payloads[k] for k in idx]), t)
             except can.CanError as exc:
                 io.send_failed(exc)
 
@@ -320,6 +338,10 @@ class RobotBus:
             return
         entry = io.parts.get(arb)
         if entry is None:
+            g = io.groups.get(arb)
+            if g is not None:
+                on_group_frame(self, io, g, data)
+                return
             m = io.status_ids.get(arb)
             if m is None:
                 io.unknown += 1

@@ -23,10 +23,11 @@ from typing import Any
 import can
 
 from drivers import codec
+from drivers import grouped_codec as gc
 from drivers import protocol as p
 from drivers.frame import F_ERROR, F_EXTENDED, R_EXTENDED, Frame
 
-from .devices import DECODE, SYNC_CONFLICT_EVENTS, EmulatedFt, EmulatedMotor
+from .devices import DECODE, SYNC_CONFLICT_EVENTS, EmulatedBoard, EmulatedFt, EmulatedMotor
 from .plant import aged
 
 MAX_INBOX = 256            # lock-step: frames kept per bus until its next SYNC (the host
@@ -61,6 +62,7 @@ class BusSide:
     outbox_counter: int | None = None
     held: Frame | None = None        # lockstep: next SYNC, waiting for the pending step
     fio: Any = None                  # drivers.frame_io: the hot-path frame I/O of ``bus``
+    boards: list[EmulatedBoard] = field(default_factory=list)   # grouped layout only
 
 
 class BusIO:
@@ -202,7 +204,7 @@ class BusIO:
                     m.on_estop(period)
                 continue
             dev, value = payload
-            if kind == "cmd":
+            if kind == "cmd" or kind == "board":
                 dev.on_cmd(value, now, period, sync)
             elif kind == "mode":
                 dev.on_mode(value.mode, now, value.counter, period, sync)
@@ -220,6 +222,8 @@ class BusIO:
 
     def _device_frames(self, side: BusSide, counter: int, pending: dict | None = None,
                        status: bool = True) -> list[tuple[str, int, bytes]]:
+        if self._grouped:
+            return self._grouped_frames(side, counter, pending, status)
         lat = self.cfg.latency
         out: list[tuple[str, int, bytes]] = []
         fid = self._fid
@@ -253,6 +257,37 @@ class BusIO:
             out += self._status_frames(side)
         return out
 
+    def _grouped_frames(self, side: BusSide, counter: int, pending: dict | None,
+                        status: bool) -> list[tuple[Any, int, bytes]]:
+        """``_device_frames`` in the grouped layout: one BOARD_FB per board (labelled
+        with its motors' labels: a fault on one of them acts on the board's frame),
+        one FT_WRENCH per F/T, one IMU_ALL."""
+        lat = self.cfg.latency
+        out: list[tuple[Any, int, bytes]] = []
+        fid = self._fid
+        gfb = p.Func.GROUPED_FB
+        for b in side.boards:
+            slots = []
+            for m in b.motors:
+                q, qd, tau = aged(m.history, lat.motor_ticks, pending)
+                slots.append((q, qd, tau, m.fb_status(tau), counter))
+            out.append((tuple(m.spec.label for m in b.motors), fid[gfb, b.node],
+                        gc.encode_board_fb(slots)))
+        for ft in side.fts:
+            v = aged(ft.history, lat.ft_ticks, pending)
+            fs = codec.saturation_bits("ft_force", *v[:3])
+            ts = codec.saturation_bits("ft_torque", *v[3:])
+            out.append((ft.spec.label, fid[gfb, ft.spec.node],
+                        gc.encode_ft_wrench((*v[:3], fs, counter), (*v[3:], ts, counter))))
+        if side.has_imu and self.imu_spec is not None:
+            quat, gyro, accel = aged(self.adapter.imu_history, lat.imu_ticks, pending)
+            out.append(("imu", fid[gfb, self.imu_spec.node], gc.encode_imu_all(
+                (*quat, counter), (*gyro, codec.saturation_bits("imu_gyro", *gyro), counter),
+                (*accel, codec.saturation_bits("imu_accel", *accel), counter))))
+        if status:
+            out += self._status_frames(side)
+        return out
+
     def _status_frames(self, side: BusSide) -> list[tuple[str, int, bytes]]:
         """Status / heartbeat: staggered low rate, plus on every state change."""
         out = []
@@ -268,7 +303,10 @@ class BusIO:
         (or keep them for a SYNC that has not arrived yet on this bus)."""
         if not self._has_faults:          # the common case: every frame, now
             prepared = self._reply_frames
-            if prepared is not None and not buffer and prepared[0] == counter:
+            # (grouped layout: the prepared frames' status checks are per motor frame,
+            # so it takes the plain path below, from the same committed sample)
+            if (prepared is not None and not buffer and prepared[0] == counter
+                    and not self._grouped):
                 fr, checks = prepared[1][id(side)]
                 for i, m, q, qd, tau, st in checks:
                     now_st = m.fb_status(tau)

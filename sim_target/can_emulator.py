@@ -10,7 +10,8 @@ The concerns, one module each:
 - the SYNC sequence the devices follow and the lock-step clock: ``sim_target.sync``;
   the real-time clock: ``sim_target.realtime``;
 - fault injection: ``sim_target.faults``;
-- the bus side (frames in, checked and queued; replies out): ``sim_target.bus_io``;
+- the bus side (frames in, checked and queued; replies out, per device or in the
+  grouped layout's board / wrench / IMU frames): ``sim_target.bus_io``;
 - configuration and statistics: ``sim_target.emulator_config``.
 
 Clocks:
@@ -42,7 +43,7 @@ from drivers.frame_io import frame_io
 from robot.types import JointCommands, JointMode
 
 from .bus_io import BusIO, BusSide
-from .devices import EmulatedFt, EmulatedMotor
+from .devices import EmulatedBoard, EmulatedFt, EmulatedMotor
 from .emulator_config import EmulatorConfig, EmulatorStats
 from .faults import FaultInjector, check_fault_labels
 from .plant import Plant, PlantAdapter
@@ -96,7 +97,11 @@ class CanEmulator(BusIO, SyncFollower, RealtimeLoop):
         # feedback ids by (function, node), computed once (IntEnum arithmetic is slow)
         self._fid = {(func, d.node): p.frame_id(func, d.node) for d in bus_cfg.devices
                      for func in (p.Func.MOTOR_FB, p.Func.FT_FORCE, p.Func.FT_TORQUE,
-                                  p.Func.IMU_QUAT, p.Func.IMU_GYRO, p.Func.IMU_ACCEL)}
+                                  p.Func.IMU_QUAT, p.Func.IMU_GYRO, p.Func.IMU_ACCEL,
+                                  p.Func.GROUPED_FB)}
+        self._fid.update({(p.Func.GROUPED_FB, n): p.frame_id(p.Func.GROUPED_FB, n)
+                          for n in p.BOARD_NODES.values()})
+        self._grouped = bus_cfg.protocol.grouped
         self._pending_counter: int | None = None   # lock-step: gathering; real time: last
         self._stepped: int | None = None           # lock-step: counter of the last step
         self._pending_since = 0.0
@@ -137,6 +142,13 @@ class CanEmulator(BusIO, SyncFollower, RealtimeLoop):
             side.cmd_ids[p.frame_id(p.Func.CLEAR_FAULT, node)] = ("clear", m)
         for f in fts:
             side.cmd_ids[p.frame_id(p.Func.FT_TARE, f.spec.node)] = ("tare", f)
+        if self.bus_cfg.protocol.grouped:   # a board's motors are on one bus (bus_config)
+            by_joint = {m.spec.name: m for m in motors}
+            for board, joints in p.BOARD_SLOTS.items():
+                if joints[0] in by_joint:
+                    b = EmulatedBoard(board, [by_joint[j] for j in joints], self.stats)
+                    side.boards.append(b)
+                    side.cmd_ids[p.frame_id(p.Func.BOARD_CMD, b.node)] = ("board", b)
         return side
 
     @property

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from drivers import codec
+from drivers import grouped_codec as gc
 from drivers import protocol as p
 from drivers.bus_config import DeviceSpec
 from robot.types import JOINT_NAMES, JointMode
@@ -196,8 +197,38 @@ class EmulatedMotor:
         return p.frame_id(p.Func.MOTOR_STATUS, self.spec.node), data
 
 
+class EmulatedBoard:
+    """A motor board of the grouped layout: one BOARD_CMD carries its motors'
+    MOTOR_CMDs (slot order), each judged by its motor with every rule above; two
+    different BOARD_CMD frames with the counter taken in one SYNC period (no single
+    sender does that) latch BUS_CONFLICT on all the board's motors."""
+
+    def __init__(self, name: str, motors: list[EmulatedMotor], stats: Any):
+        self.name = name
+        self.node = p.BOARD_NODES[name]
+        self.motors = motors              # slot order
+        self.stats = stats
+        self.period = -1                  # SYNC period of the last frame taken ...
+        self.values: tuple = ()           # ... and its slots
+
+    def on_cmd(self, values: tuple, now: float, period: int = 0,
+               sync: int | None = -1) -> None:
+        if (period == self.period and values != self.values
+                and values[0].counter == self.values[0].counter):
+            self.stats.commands_conflicting += 1
+            for m in self.motors:
+                m.latch_conflict()
+            return
+        for m, v in zip(self.motors, values):
+            m.on_cmd(v, now, period, sync)
+        if sync == -1 or (sync is not None
+                          and values[0].counter == sync & CMD_COUNTER_MASK):
+            self.period, self.values = period, values
+
+
 DECODE = {"cmd": codec.decode_motor_cmd, "mode": codec.decode_motor_mode,
-           "clear": codec.decode_clear_fault, "tare": codec.decode_ft_tare}
+           "clear": codec.decode_clear_fault, "tare": codec.decode_ft_tare,
+           "board": gc.decode_board_cmd}
 
 # a saturated ("overloaded") F/T reads twice its range on every axis
 _OVERLOAD_FT = 2.0 * np.array([codec.VEC3_LIMITS["ft_force"][2]] * 3

@@ -107,14 +107,17 @@ class FaultInjector:
         f, stats = self.f, self.stats
         out: list[tuple[int, bytes]] = []
         for label, arb, data in frames:
-            if active(f.silence, label, step):
+            # a grouped frame (a board's) is labelled with all its devices: a fault on
+            # one of them acts on the one frame they share
+            labels = label if label.__class__ is tuple else (label,)
+            if any(active(f.silence, lb, step) for lb in labels):
                 stats.frames_silenced += 1
                 continue
             if f.drop_fraction > 0.0 and self.rng.random() < f.drop_fraction:
                 stats.frames_dropped += 1
                 continue
             delay = next((e.ticks for e in f.delay
-                          if e.device == label and e.window.active(step)), 0)
+                          if e.device in labels and e.window.active(step)), 0)
             if delay > 0:
                 self.delayed.append((step + delay, side, arb, data))
                 stats.frames_delayed += 1

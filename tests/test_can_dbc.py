@@ -74,8 +74,9 @@ def test_dbc_loads_and_describes_every_frame_of_every_device():
     assert {m.name for m in DB.messages} >= set(KIND_MESSAGE.values())
     n_devices = len(p.MOTOR_NODES) * len(p.MOTOR_FRAMES) + len(p.FT_NODES) * len(p.FT_FRAMES) \
         + len(p.IMU_NODES) * len(p.IMU_FRAMES)
-    assert len(DB.messages) == n_devices + 2
-    for m in DB.messages:
+    per_device = [m for m in DB.messages if not m.is_fd]    # the grouped layout's are FD
+    assert len(per_device) == n_devices + 2
+    for m in per_device:
         spec = p.FRAME_BY_KIND[m.name.split("_")[0].lower() if m.name in ("SYNC", "ESTOP")
                                else codec.kind_of(m.frame_id)]
         assert m.length == spec.dlc, m.name
@@ -90,7 +91,7 @@ def test_id_layout_commands_and_feedback_disjoint_sync_estop_highest_priority():
         if m.name in ("SYNC", "ESTOP"):
             continue
         kind = codec.kind_of(m.frame_id)
-        sender = p.FRAME_BY_KIND[kind].sender
+        sender = (p.FRAME_BY_KIND.get(kind) or p.GROUPED_BY_KIND[kind]).sender
         assert p.is_feedback_id(m.frame_id) == (sender == "device"), m.name
         assert (m.senders == ["HOST"]) == (sender == "host"), m.name
     assert len(set(ids.values())) == len(ids)

@@ -166,8 +166,8 @@ ROWS: list[tuple[tuple[str, ...], str, tuple[str, ...]]] = [
     *[(("bench", "report"), o, v) for o, v in [
         ("--results-md", FILE_OUT), ("--figures", DIR)]],
     *[(("bench_tick",), o, v) for o, v in [
-        ("--seconds", NUM), ("--rate-hz", NUM), ("--cprofile", FILE_OUT)]],
-    (("bench_core",), "--ticks", INT),
+        ("--seconds", NUM), ("--rate-hz", NUM), ("--cprofile", FILE_OUT), ("--buses", FILE_IN), ("--rounds", INT)]],
+    *[(("bench_core",), o, v) for o, v in [("--ticks", INT), ("--cprofile", FILE_OUT), ("--slow", INT)]],
     *[(("bench_can",), o, v) for o, v in [("--ticks", INT), ("--plant", CHOICE)]],
     *[(("bench_hil",), o, v) for o, v in [
         ("--duration", NUM), ("--rates", NUM + ("250,x",)), ("--sweep-duration", NUM),

@@ -68,3 +68,26 @@ def test_bad_config_or_rate_is_a_clear_error(tmp_path, capsys):
     assert "--config: no such file" in capsys.readouterr().err
     assert bus_load.main(["--rate", "0"]) == 2
     assert "--rate: must be a finite number in [1.0, 10000.0] Hz" in capsys.readouterr().err
+
+
+def test_grouped_layout_counts_the_grouped_fd_frames(capsys):
+    assert bus_load.main(["--config", str(ROOT / "config/buses_fd_grouped.toml"), "--rate",
+                          "1000", "--json", "--max-load", "50"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert out[0].endswith(", grouped layout")
+    g = json.loads(out[-1])
+    assert g["layout"] == "grouped"
+    leg, ft, imu = g["buses"][0], g["buses"][4], g["buses"][5]
+    assert {f["kind"]: f["per_tick"] for f in leg["frames"]} == {
+        "sync": 1, "board_cmd": 1, "board_fb": 1, "motor_status": 0.03}
+    assert [(f["kind"], f["dlc"], f["per_tick"]) for f in ft["frames"]] == [
+        ("sync", 1, 1), ("ft_wrench", 16, 2)]
+    assert [(f["kind"], f["dlc"]) for f in imu["frames"]] == [("sync", 1), ("imu_all", 24)]
+    cfg = load_bus_config(ROOT / "config/buses_fd_grouped.toml")
+    t24, t8 = bus_load.frame_time_s(24, cfg.buses[0]), bus_load.frame_time_s(8, cfg.buses[0])
+    assert leg["busy_us_per_tick"] == pytest.approx(
+        (bus_load.frame_time_s(1, cfg.buses[0]) + 2 * t24
+         + 0.03 * bus_load.frame_time_s(7, cfg.buses[0])) * 1e6, abs=0.01)
+    assert t24 < 3 * t8               # one board frame is cheaper than its 3 motor frames
+    per_joint = bus_load.load_report(load_bus_config(ROOT / "config/buses_fd.toml"), 1000)
+    assert g["max_load_pct"] < per_joint.max_load_pct

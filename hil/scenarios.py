@@ -105,8 +105,7 @@ class Run:
             raise ValueError(f"--payload-kg must be in [0, 40] kg, got {opts.payload_kg}")
         if not (0.0 <= opts.noise_scale <= 10.0) or not math.isfinite(opts.noise_scale):
             raise ValueError(f"--noise-scale must be in [0, 10], got {opts.noise_scale}")
-        self.name, self.opts = name, opts
-        self.p = params or controller_params(opts)
+        self.name, self.opts, self.p = name, opts, params or controller_params(opts)
         from sim_target.direct import DirectLoop
         from sim_target.robot_sim import RobotSim
         from sim_target.sensor_model import NoiseParams, SensorModel

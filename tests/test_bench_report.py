@@ -109,13 +109,64 @@ def test_check_finds_a_stale_part_and_a_missing_figure_and_writes_nothing(tree, 
 
 def test_another_kind_gets_the_generic_section(tree, docs):
     res, md = tree
-    terrain = dict(docs[0], kind="terrain", command="hil bench terrain -o terrain.json",
-                   cells={"terrain/blocks/1cm": {"wall_s": 60.0}})
-    (res / "terrain.json").write_text(json.dumps(terrain))
+    other = dict(docs[0], kind="survey", command="hil bench survey -o survey.json",
+                 cells={"survey/x": {"wall_s": 60.0}})
+    (res / "survey.json").write_text(json.dumps(other))
     assert _run(res, "--results-md", md) == 0
     gen = report.current(md.read_text())
-    assert "### `hil bench terrain` (`terrain.json`)" in gen and "Made by `hil bench terrain -o terrain.json`" in gen
-    assert gen.index("Ablation ladder") < gen.index("hil bench terrain")
+    assert "### `hil bench survey` (`survey.json`)" in gen and "Made by `hil bench survey -o survey.json`" in gen
+    assert gen.index("Ablation ladder") < gen.index("hil bench survey")
+
+
+def _terrain_doc(seeds=2, fall=((("no-adjustors", "step-down", 0.05), 1),)):
+    from hil.bench.terrain import TerrainOptions, new_document, terrain_grid
+    runs = terrain_grid(seeds, block_heights=(0.02,), step_downs=(0.02, 0.05))
+    doc = new_document(runs, TerrainOptions())
+    falls = {(c, s) for c, s in fall}
+    doc["cells"] = {r.key: {"key": r.key, "run": {"variant": r.variant, "kind": r.kind, "height": r.height,
+                                                  "seed": r.seed},
+                            "survived": ((r.variant, r.kind, r.height), r.seed) not in falls, "wall_s": 2.0}
+                    for r in runs}
+    return doc
+
+
+def test_terrain_section_table_step_downs_curves_and_command(tree, capsys):
+    res, md = tree
+    (res / "terrain.json").write_text(json.dumps(_terrain_doc()))
+    assert _run(res, "--results-md", md) == 0
+    gen = report.current(md.read_text())
+    assert "### Terrain (`terrain.json`)" in gen
+    assert ("Made by `hil bench terrain --seeds 2 --block-heights 0.02 --step-downs 0.02,0.05 -o terrain.json`"
+            in gen)
+    assert "| no-adjustors | step-down 5 cm | 1/2 | 0.50 |" in gen and "| 1 |" in gen
+    assert "| adjustors | hole | 2/2 | 1.00 |" in gen
+    assert "`adjustors`: largest step-down survived by every seed (and every smaller one): 5 cm" in gen
+    assert "`no-adjustors`: largest step-down survived by every seed (and every smaller one): 2 cm; " \
+           "by at least one seed: 5 cm" in gen
+    assert (md.parent / "figures" / "terrain-curves.png").stat().st_size > 0
+    assert _run(res, "--results-md", md, "--check") == 0
+
+
+@pytest.mark.parametrize("bad", ["terrain/adjustors/blocks/x/0", "push/a/b/c/d", "terrain/nope/blocks/0.02/0"])
+def test_terrain_file_with_bad_keys_refused(tree, capsys, bad):
+    res, md = tree
+    doc = _terrain_doc()
+    doc["grid"].append(bad)
+    (res / "terrain.json").write_text(json.dumps(doc))
+    before = md.read_text()
+    assert _run(res, "--results-md", md) == 2
+    err = capsys.readouterr().err
+    assert "terrain.json" in err and repr(bad) in err
+    assert md.read_text() == before
+
+
+def test_terrain_file_with_a_malformed_result_refused(tree, capsys):
+    res, md = tree
+    doc = _terrain_doc()
+    del doc["cells"][doc["grid"][0]]["survived"]
+    (res / "terrain.json").write_text(json.dumps(doc))
+    assert _run(res, "--results-md", md) == 2
+    assert "terrain.json" in capsys.readouterr().err
 
 
 def test_rebuilt_command_of_a_default_grid(docs):

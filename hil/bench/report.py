@@ -116,7 +116,12 @@ def rebuilt_command(doc: dict, name: str) -> str:
 
 
 def command_of(doc: dict, name: str) -> str:
-    return doc.get("command") or rebuilt_command(doc, name)
+    if doc.get("command"):
+        return doc["command"]
+    if doc["kind"] == "terrain":
+        from hil.bench.report_terrain import terrain_command
+        return terrain_command(doc, name)
+    return rebuilt_command(doc, name)
 
 
 # -- sections -----------------------------------------------------------------------------
@@ -237,7 +242,12 @@ def generic_section(doc: dict, name: str, figures: Path, rel: Path, draw: bool =
     return [f"### `hil bench {doc['kind']}` (`{name}`)", "", *provenance_lines(doc, name)]
 
 
-SECTIONS: dict[str, Callable] = {"push": push_section, "ablation": ablation_section}
+def terrain_section(doc: dict, name: str, figures: Path, rel: Path, draw: bool = True) -> list[str]:
+    from hil.bench.report_terrain import terrain_section as section
+    return section(doc, name, figures, rel, draw)
+
+
+SECTIONS: dict[str, Callable] = {"push": push_section, "ablation": ablation_section, "terrain": terrain_section}
 
 
 # -- the generated part and RESULTS.md ------------------------------------------------------
@@ -281,4 +291,6 @@ def figure_paths(found: list[tuple[Path, dict]], figures: Path) -> list[Path]:
             out.append(figures / f"{path.stem}-envelope.png")
         elif doc["kind"] == "ablation" and doc["cells"]:
             out.append(figures / f"{path.stem}-ladder.png")
+        elif doc["kind"] == "terrain" and doc["cells"]:
+            out.append(figures / f"{path.stem}-curves.png")
     return out

@@ -6,6 +6,7 @@ place for the whole run.
 
     python bench/bench_hil.py [--duration 60] [--rates 250,333.333,750,1000] [--sweep-duration 15]
                               [--floor-duration 60]
+    python bench/bench_hil.py --buses config/buses_fd_grouped.toml   # another bus config
     python bench/bench_hil.py --spy-log RUN.lcmlog       # only the decoded channel list
 
 0. The machine floor: before anything else runs, a pure probe (no controller, no
@@ -71,6 +72,9 @@ from hil_bench_machine import (StealSampler, _cpu_now, _loadavg, _process_realti
                                _steal_now, attribute, describe_floor, floor_fraction_above,
                                floor_probe, run_floor)
 from hil_bench_spy import spy_decode  # noqa: E402
+from drivers.bus_config import BusConfig, load_bus_config  # noqa: E402
+from hil.hil_run_config import UDP_BUSES, buses_on_udp_multicast  # noqa: E402
+from robot.config import ConfigError  # noqa: E402
 
 CONFIG = ROOT / "config"
 LCM_PORT = 7741
@@ -91,9 +95,12 @@ def _table_with(d: dict, key: str, where: str) -> dict:
     return found[0]
 
 
-def write_configs(rate: float, work: Path, url: str) -> tuple[Path, Path]:
+def write_configs(rate: float, work: Path, url: str, buses: Path = UDP_BUSES
+                  ) -> tuple[Path, Path]:
     """(controller process config, sim config) for ``rate`` Hz in ``work``: copies
-    of the repository's files with the rates changed (core, loop, fake robot). Above
+    of the repository's files with the rates changed (core, loop, fake robot), both
+    processes on the bus config ``buses`` (udp_multicast: ``hil.hil_run_config.
+    buses_on_udp_multicast``). Above
     500 Hz the real-time windows set for the 2 ms period shrink with the period
     (factor 500 / rate): the loop's pre-deadline spin, its receive deadline and
     drain spin, the fake robot's SYNC guard / hold / spin; the safety limits counted
@@ -122,12 +129,12 @@ def write_configs(rate: float, work: Path, url: str) -> tuple[Path, Path]:
             t[key] = round(int(t[key]) / f)
     # relative paths of the repository's file, absolute from the work directory
     _table_with(proc, "controller", "controller_process.toml")["controller"] = str(ctl_core)
-    _table_with(proc, "buses", "controller_process.toml")["buses"] = str(CONFIG / "buses.toml")
+    _table_with(proc, "buses", "controller_process.toml")["buses"] = str(buses)
     proc_path = work / "controller_process.toml"
     proc_path.write_text(tomli_w.dumps(proc))
     with open(CONFIG / "sim_can.toml", "rb") as fh:
         sim = tomllib.load(fh)
-    sim["buses"] = str(CONFIG / "buses.toml")
+    sim["buses"] = str(buses)
     sim["plant"] = {"factory": "sim_target.lcm_sim_bridge:bridged_robot_sim",
                     "args": {"url": url, "gt_rate_hz": 50.0, "gantry": True}}
     clock = sim.setdefault("clock", {})
@@ -147,15 +154,16 @@ def write_configs(rate: float, work: Path, url: str) -> tuple[Path, Path]:
 
 # ====================================================================== one run
 def run_once(rate: float, duration: float, work: Path, log: Path | None, quiet: bool,
-             tick_cost: bool = False) -> dict:
-    """Both processes in real time at ``rate`` Hz for ``duration`` s of controller time."""
+             tick_cost: bool = False, buses: Path = UDP_BUSES) -> dict:
+    """Both processes in real time at ``rate`` Hz for ``duration`` s of controller time,
+    on the (udp_multicast) bus config ``buses``."""
     import lcm
 
     from hil.hil_run_children import spawn as _spawn
     from hil.monitoring import LcmLogger
     from lcmtypes import channels
     url = channels.udpm_url(LCM_PORT)
-    proc_cfg, sim_cfg = write_configs(rate, work, url)
+    proc_cfg, sim_cfg = write_configs(rate, work, url, buses)
     env = dict(os.environ, LCM_DEFAULT_URL=url, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1",
                PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p))
     ctl_argv = [sys.executable, "-m", "hil.controller_process", "--config", str(proc_cfg),
@@ -164,7 +172,10 @@ def run_once(rate: float, duration: float, work: Path, log: Path | None, quiet: 
     sim_argv = [sys.executable, "-m", "sim_target.hil_sim", "--config", str(sim_cfg)]
     children = []
     logger = None
-    out: dict = {"rate_hz": rate, "duration_s": duration}
+    bus_cfg = load_bus_config(buses)
+    out: dict = {"rate_hz": rate, "duration_s": duration, "layout": bus_cfg.protocol.layout,
+                 "n_buses": len(bus_cfg.buses),
+                 "nominal_frames_per_tick": list(nominal_frames(rate, bus_cfg))}
     t0 = time.monotonic()
     busy0, ours0 = _cpu_now()
     steal0 = _steal_now()
@@ -191,7 +202,7 @@ def run_once(rate: float, duration: float, work: Path, log: Path | None, quiet: 
         rc = ctl.proc.wait(duration + 60.0)
         ctl.stop()
         summ = ctl.last_json()
-        if rc != 0 or summ is None:
+        if rc not in (0, 3) or summ is None:        # 3: ended in FAULT, a result (reported)
             raise RuntimeError(f"controller exited with {rc}: {ctl.tail(12)}")
         sim.stop(signal.SIGTERM, 20.0)
         stats = sim.last_json() or {}
@@ -251,11 +262,22 @@ def run_once(rate: float, duration: float, work: Path, log: Path | None, quiet: 
     return out
 
 
-def nominal_frames(rate: float) -> tuple[float, float]:
-    """Frames per tick the protocol puts on the 6 buses (drivers/protocol.py):
-    host->robot 6 SYNC + 12 motor commands (+ mode requests on a change only);
-    robot->host 12 motor feedback + 2 x 2 F/T + 3 IMU + 12 status frames at 10 Hz."""
-    return 6 + 12, 12 + 4 + 3 + 12 * 10.0 / rate
+def nominal_frames(rate: float, cfg: BusConfig) -> tuple[float, float]:
+    """(host->robot, robot->host) frames per tick the protocol puts on the buses of
+    ``cfg`` (``drivers.bus_load.tick_frames``, its layout's): per joint 6 SYNC + 12
+    motor commands, 12 motor feedback + 2 x 2 F/T + 3 IMU; grouped 6 SYNC + 4
+    BOARD_CMD, 4 BOARD_FB + 2 FT_WRENCH + 1 IMU_ALL; either plus the motors' status
+    frames (mode requests only on a change: not counted)."""
+    from drivers.bus_load import tick_frames
+    host = robot = 0.0
+    for b in cfg.buses:
+        for kind, _dlc, n in tick_frames(b, rate, cfg.protocol.status_rate_hz,
+                                         cfg.protocol.grouped):
+            if kind in ("sync", "motor_cmd", "board_cmd"):
+                host += n
+            else:
+                robot += n
+    return host, robot
 
 
 def describe(r: dict) -> list[str]:
@@ -264,7 +286,7 @@ def describe(r: dict) -> list[str]:
     fpt = r["frames_host_to_robot_per_tick"] + r["frames_robot_to_host_per_tick"]
     return [
         f"  rate {r['rate_hz']:g} Hz, {r['duration_s']:g} s, {r['ticks']} ticks "
-        f"(period {1e6 / r['rate_hz']:.0f} us)",
+        f"(period {1e6 / r['rate_hz']:.0f} us), {r['layout']} layout",
         f"    tick busy (read .. LCM)  p50 {b['p50']:7.0f}  p99 {b['p99']:7.0f}  max {b['max']:8.0f} us",
         f"    core compute             p50 {c['p50']:7.0f}  p99 {c['p99']:7.0f}  max {c['max']:8.0f} us",
         f"    lateness                 p50 {lt['p50']:7.0f}  p99 {lt['p99']:7.0f}  max {lt['max']:8.0f} us",
@@ -289,8 +311,9 @@ def describe(r: dict) -> list[str]:
         f"of its stalls",
         f"    CAN frames per tick (received by the fake robot / sent by it, per SYNC step): "
         f"{r['frames_host_to_robot_per_tick']:.2f} host->robot + "
-        f"{r['frames_robot_to_host_per_tick']:.2f} robot->host = {fpt:.2f} on 6 buses "
-        f"(protocol: {nominal_frames(r['rate_hz'])[0]:.2f} + {nominal_frames(r['rate_hz'])[1]:.2f})",
+        f"{r['frames_robot_to_host_per_tick']:.2f} robot->host = {fpt:.2f} on {r['n_buses']} "
+        f"buses (protocol, {r['layout']} layout: {r['nominal_frames_per_tick'][0]:.2f} + "
+        f"{r['nominal_frames_per_tick'][1]:.2f})",
         f"    robot: {'walked' if r['walked'] else 'did NOT walk'}, {r['steps_completed']} steps, "
         f"final state {r['final_state']}, faults {r['faults']}"
         + (f": FAULT at t={r['fault_at_s']:.2f} s ({r['fault_reason']}); from then on the "
@@ -334,6 +357,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="only decode this log as lcm-spy would (no run)")
     ap.add_argument("--cache-dir", type=dir_arg(), default=None,
                     help="types jar cache (default ~/.cache)")
+    ap.add_argument("--buses", type=path_arg("file"), default=None, metavar="FILE",
+                    help="bus config of both processes (default config/buses.toml), e.g. "
+                    "config/buses_fd_grouped.toml: its devices, layout and FD settings on "
+                    "udp_multicast groups (hil.hil_run_config.buses_on_udp_multicast)")
     ap.add_argument("--tick-cost", action="store_true",
                     help="the 500 Hz run with hil controller --tick-cost: the table of the "
                          "tick's parts (hil.tick_cost)")
@@ -343,7 +370,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    a = build_parser().parse_args(argv)
+    ap = build_parser()
+    a = ap.parse_args(argv)
     if a.floor_probe:                       # the child of run_floor
         period_us, duration_s = (float(x) for x in a.floor_probe.split(","))
         print(json.dumps(floor_probe(period_us, duration_s), separators=(",", ":")))
@@ -354,12 +382,23 @@ def main(argv: list[str] | None = None) -> int:
         print(table, end="")
         return 0
     rates = [] if a.no_sweep else a.rates
+    try:                          # refused before the namespace and the work dir
+        with tempfile.TemporaryDirectory(prefix="bench_hil_buses_") as tmp:
+            buses_on_udp_multicast(a.buses or UDP_BUSES, Path(tmp) / "buses.toml")
+    except ConfigError as e:
+        ap.error(f"--buses: {e}")
     if not netns.inside():
         return netns.exec_inside([sys.executable, str(Path(__file__).resolve()), *argv], "bench_hil")
     work = Path(a.workdir) if a.workdir else Path(tempfile.mkdtemp(prefix="bench_hil_"))
+    work.mkdir(parents=True, exist_ok=True)
+    buses = buses_on_udp_multicast(a.buses or UDP_BUSES, work / "buses.toml")
+    layout = load_bus_config(buses).protocol.layout
     t0 = time.monotonic()
     print(f"bench_hil: controller + fake robot in real time, private network namespace, "
           f"{os.cpu_count()} CPUs; work dir {work}", flush=True)
+    print(f"bench_hil: bus config {a.buses or UDP_BUSES} ({layout} layout"
+          + (f", on udp_multicast: {buses}" if buses.parent == work.resolve() else "")
+          + ")", flush=True)
     floors = []
     if a.floor_duration > 0:
         rt = _process_realtime()
@@ -378,7 +417,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"    (real-time set-up of the probe: {'; '.join(floors[0]['setup'])})", flush=True)
     log = work / "run500.lcmlog"
     try:
-        main_run = run_once(500.0, a.duration, work / "rate500", log, False, a.tick_cost)
+        main_run = run_once(500.0, a.duration, work / "rate500", log, False, a.tick_cost, buses)
     except Exception as e:  # noqa: BLE001
         print(f"bench_hil: error: the 500 Hz run failed: {type(e).__name__}: {e} "
               f"(outputs in {work / 'rate500'})", file=sys.stderr)
@@ -403,7 +442,8 @@ def main(argv: list[str] | None = None) -> int:
         if abs(rate - 500.0) < 1e-9:
             continue
         try:
-            r = run_once(rate, a.sweep_duration, work / f"rate{rate:g}", None, False)
+            r = run_once(rate, a.sweep_duration, work / f"rate{rate:g}", None, False,
+                         buses=buses)
         except Exception as e:  # noqa: BLE001 - a rate the process cannot run at is a result
             r = {"rate_hz": rate, "sustained": False, "error": f"{type(e).__name__}: {e}"}
             print(f"  rate {rate:g} Hz: FAILED: {r['error']}", flush=True)
@@ -448,7 +488,8 @@ def main(argv: list[str] | None = None) -> int:
         print("\nhil spy, headless: skipped (no JDK, or no log)")
     print(f"bench_hil: done in {time.monotonic() - t0:.0f} s")
     if a.json:
-        print(json.dumps({"main": main_run, "sweep": sweep, "highest_sustained_hz": best,
+        print(json.dumps({"buses": str(a.buses or UDP_BUSES), "layout": layout,
+                          "main": main_run, "sweep": sweep, "highest_sustained_hz": best,
                           "spy": spy, "floor": [{k: v for k, v in f.items() if k != "hist"}
                                                 for f in floors]}, separators=(",", ":")))
     return 0

@@ -4,7 +4,7 @@ private network namespace (``hil netns``; re-executed there automatically).
 
     hil run [--clock lockstep|realtime] [--steps N] [--impulse NS] [--direction left]
             [--push-when walk|stand] [--commands script|lcm] [--lcm-url URL]
-            [--plot FILE.png] [--json]
+            [--plot FILE.png] [--buses FILE] [--json]
 
 Sequence: stand -> walk in place -> a lateral push (30 Ns by default) during a
 swing of the pushed side, forwarded by the controller to the fake robot as a
@@ -20,6 +20,12 @@ and a Fig. 8 plot from the LCM log recorded by ``lcm-logger`` during the run.
 - ``--clock realtime``: physics at wall-clock pace, the controller on absolute
   500 Hz deadlines (SCHED_FIFO etc. when permitted); the same sequence is sent live
   over LCM like an operator (``--commands lcm``, the default there).
+
+``--buses FILE`` puts both processes on another bus config (e.g.
+config/buses_fd_grouped.toml, the grouped CAN FD layout): its devices, layout, FD and
+host settings on config/buses.toml's udp_multicast groups and ports
+(``hil.hil_run_config.buses_on_udp_multicast``; the lock-step feedback deadline at
+least buses.toml's, since the fake robot steps its physics before it replies).
 
 Every wait is bounded (``--timeout`` overall); on any error or timeout every child
 process group is killed. The children (fake robot, controller, lcm-logger) also die
@@ -47,12 +53,15 @@ from typing import Any, Sequence
 from hil import netns
 from hil.cli_vocabulary import add_push_options, renamed
 from hil.hil_run_children import Child, RunError, child_env, spawn
-from hil.hil_run_config import command_sequence, controller_argv, fake_robot_argv, sim_config, write_toml
+from hil.hil_run_config import (UDP_BUSES, buses_on_udp_multicast, command_sequence, controller_argv,
+                                fake_robot_argv, sim_config, write_toml)
 from hil.hil_run_drive import check_lcm_path, drive_over_lcm, watch
 from hil.hil_run_result import add_controller_summary, analyse_log, print_summary
 from hil.operator_script import load_script
 from lcmtypes import channels
-from robot.options import IMAGE_SUFFIXES, ArgParser, dir_arg, float_arg, int_arg, lcm_url_arg, out_path_arg
+from robot.config import ConfigError
+from robot.options import (IMAGE_SUFFIXES, ArgParser, dir_arg, float_arg, int_arg, lcm_url_arg,
+                           out_path_arg, path_arg)
 
 __all__ = ["main", "run", "build_parser", "RunError", "analyse_log", "child_env", "sim_config"]
 
@@ -104,6 +113,10 @@ def build_parser() -> argparse.ArgumentParser:
                     "default: config/sim_can.toml's noise)")
     ap.add_argument("--seed", type=int_arg(0, 2 ** 32 - 1), default=None, metavar="N",
                     help="seed of the fake robot's noise (default: config/sim_can.toml's noise.seed)")
+    ap.add_argument("--buses", type=path_arg("file"), default=None, metavar="FILE",
+                    help="bus config of both processes (default config/buses.toml), e.g. "
+                    "config/buses_fd_grouped.toml: its devices, layout and FD settings on the "
+                    "run's udp_multicast groups")
     ap.add_argument("--telemetry-rate", type=float_arg(0.1, 2000.0, "Hz"), default=100.0)
     ap.add_argument("--no-rt", action="store_true", help="realtime: skip SCHED_FIFO etc.")
     ap.add_argument("--sim-cpu", type=int_arg(-1, 4095), default=0,
@@ -122,6 +135,17 @@ def _check(ap: argparse.ArgumentParser, a: argparse.Namespace) -> None:
     """Checks across options (each option's own range is its argparse type); exit 2."""
     if a.impulse and a.push_when == "walk" and not a.push_after_steps < a.steps:
         ap.error(f"--push-after-steps: must be < --steps ({a.steps}), got {a.push_after_steps}")
+    if a.buses is not None:
+        try:                      # refused before the namespace, nothing started
+            with tempfile.TemporaryDirectory(prefix="hil_run_buses_") as tmp:
+                buses_on_udp_multicast(a.buses, Path(tmp) / "buses.toml")
+        except ConfigError as e:
+            ap.error(f"--buses: {e}")
+
+
+def _layout(buses: Path | None) -> str:
+    from drivers.bus_config import load_bus_config
+    return load_bus_config(buses or UDP_BUSES).protocol.layout
 
 
 class Interrupted(Exception):
@@ -183,15 +207,17 @@ def run(a: argparse.Namespace) -> dict:
     write_toml(work / "sim.toml", sim)
     script_path = write_toml(work / "script.toml", {"command": command_sequence(a)})
     entries = load_script(script_path)                       # validated before any start
-    ctrl_argv = controller_argv(a, url, script_path if commands == "script" else None)
-    sim_argv = fake_robot_argv(a, work / "sim.toml")
+    buses = None if a.buses is None else buses_on_udp_multicast(a.buses, work / "buses.toml")
+    ctrl_argv = controller_argv(a, url, script_path if commands == "script" else None, buses)
+    sim_argv = fake_robot_argv(a, work / "sim.toml", buses)
 
     children: list[Child] = []
     logger = LcmLogger(log_path, url)
     lc = lcm.LCM(url)
     echo = not a.quiet
     info: dict[str, Any] = {"clock": a.clock, "commands": commands, "workdir": str(work),
-                            "log": str(log_path), "lcm_url": url}
+                            "log": str(log_path), "lcm_url": url,
+                            "buses": str(a.buses or UDP_BUSES), "layout": _layout(buses)}
     try:
         # a stale file of the same name would confuse the logger's sync barrier (it
         # scans from the old size while lcm-logger truncates): remove it first

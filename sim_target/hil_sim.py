@@ -8,10 +8,12 @@ serves the buses until stopped (SIGINT/SIGTERM), idle (lock-step: no frame for
 controller sends its first SYNC) and the emulator statistics as one JSON object on the
 last line. The configuration and its limits: ``sim_target.sim_config``.
 
-Options besides the config: ``--plant``, ``--max-steps``, ``--idle-timeout`` override
-the config's; ``--noise-scale X`` replaces the config's [noise] figures by direct
-mode's sensor model (``sim_target.sensor_model.NoiseParams()``) times X, and
-``--seed N`` the config's ``noise.seed``: with both, a CAN run has the sensor noise of
+Options besides the config: ``--buses FILE`` replaces the config's ``buses`` (the
+same robot on another bus layout, e.g. config/buses_fd_grouped.toml); ``--plant``,
+``--max-steps``, ``--idle-timeout`` override the config's; ``--noise-scale X``
+replaces the config's [noise] figures by direct mode's sensor model
+(``sim_target.sensor_model.NoiseParams()``) times X, and ``--seed N`` the config's
+``noise.seed``: with both, a CAN run has the sensor noise of
 ``hil scenario --noise-scale X --seed N`` in direct mode (the same random stream,
 then the codec's quantisation and the configured latency).
 
@@ -32,6 +34,7 @@ import traceback
 from pathlib import Path
 from typing import Any, Callable
 
+from drivers.bus_config import load_bus_config
 from robot.config import ConfigError
 from robot.options import ArgParser, float_arg, int_arg, path_arg, text_arg
 from robot.types import JointMode
@@ -87,6 +90,9 @@ def main(argv: list[str] | None = None) -> int:
                    "stopped, 1 error, 2 bad arguments or config, 130 interrupted)")
     ap.add_argument("--config", type=path_arg("file"), default=Path(__file__).resolve().parents[1]
                     / "config" / "sim_can.toml")
+    ap.add_argument("--buses", type=path_arg("file"), default=None, metavar="FILE",
+                    help="bus config of the fake robot (overrides the config's buses, e.g. "
+                         "config/buses_fd_grouped.toml's grouped layout)")
     ap.add_argument("--plant", choices=sorted(PLANTS), default=None, help="override plant.name")
     ap.add_argument("--max-steps", type=int_arg(0, 10 ** 12, "steps"), default=None)
     ap.add_argument("--idle-timeout", type=float_arg(0.0, 1e6, "s"), default=None, metavar="S")
@@ -112,7 +118,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = ap.parse_args(argv)
         try:
-            cfg = load_sim_config(args.config)
+            buses = None
+            if args.buses is not None:
+                try:
+                    buses = load_bus_config(args.buses)
+                except ConfigError as exc:
+                    raise ConfigError(f"--buses: {exc}") from None
+            cfg = load_sim_config(args.config, buses)
             run_spec = cfg.run
             if args.max_steps is not None:
                 run_spec = dataclasses.replace(run_spec, max_steps=args.max_steps)

@@ -363,9 +363,14 @@ def parse_sim_config(data: dict[str, Any], base_dir: Path, source: str = "<dict>
     return SimCanConfig(buses, emu, plant, args, run, src)
 
 
-def load_sim_config(path: str | Path) -> SimCanConfig:
+def load_sim_config(path: str | Path, buses: BusConfig | str | Path | None = None
+                    ) -> SimCanConfig:
+    """The sim config at ``path``; ``buses`` (a bus config or its file, e.g. ``hil sim
+    --buses``) replaces the file's ``buses``."""
     path = Path(path)
-    return parse_sim_config(read_toml(path), path.parent, str(path))
+    if buses is not None and not isinstance(buses, BusConfig):
+        buses = load_bus_config(buses)
+    return parse_sim_config(read_toml(path), path.parent, str(path), buses)
 
 
 def with_noise(cfg: SimCanConfig, scale: float | None, seed: int | None) -> SimCanConfig:

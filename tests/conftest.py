@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 HIL_MODULES = {
     "test_can_acceptance", "test_can_netns", "test_faults_netns", "test_hil_acceptance", "test_hil_netns",
     "test_second_host", "test_orphans", "test_can_boundary", "test_doctor_netns", "test_deploy", "test_read_only_netns", "test_device_netns",
-    "test_check_signs_netns",
+    "test_check_signs_netns", "test_grouped_netns",
 }
 # modules whose tests run for seconds each (MuJoCo scenarios, processes, large fuzz runs)
 SLOW_MODULES = HIL_MODULES | {

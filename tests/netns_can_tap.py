@@ -122,7 +122,10 @@ class CanTap:
         except Exception:  # noqa: BLE001 - not a protocol frame: keep it visible
             return {"bus": self.names[i], "t_ns": t_ns, "kind": "undecodable", "node": -1}
         f = {"bus": self.names[i], "t_ns": t_ns, "kind": d.kind, "node": d.node}
-        f.update(d.value._asdict())
+        if hasattr(d.value, "_asdict"):
+            f.update(d.value._asdict())
+        else:                          # a grouped frame: one record per slot
+            f["slots"] = [v._asdict() for v in d.value]
         return f
 
     def wait(self, pred: Callable[[list[dict]], Any], start: int, timeout_s: float,

@@ -110,10 +110,11 @@ ROWS: list[tuple[tuple[str, ...], str, tuple[str, ...]]] = [
         ("--push-after-steps", INT), ("--push-swing-delay", NUM),
         ("--plot", IMAGE_OUT[1:]),                      # '' = no plot
         ("--log", FILE_OUT), ("--workdir", DIR), ("--lcm-url", URL + ("memq://",)),
-        ("--noise-scale", NUM), ("--seed", INT),
+        ("--noise-scale", NUM), ("--seed", INT), ("--buses", FILE_IN),
         ("--telemetry-rate", NUM), ("--sim-cpu", INT), ("--sim-fifo", INT), ("--timeout", NUM)]],
     *[(("sim",), o, v) for o, v in [
-        ("--config", FILE_IN), ("--plant", CHOICE + ("os:system",)), ("--max-steps", INT),
+        ("--config", FILE_IN), ("--buses", FILE_IN), ("--plant", CHOICE + ("os:system",)),
+        ("--max-steps", INT),
         ("--idle-timeout", NUM), ("--noise-scale", NUM), ("--seed", INT),
         ("--gantry-script", CHOICE), ("--gantry-miswire", TEXT + ("bogus", ",,"))]],
     *[(("controller",), o, v) for o, v in [
@@ -172,7 +173,7 @@ ROWS: list[tuple[tuple[str, ...], str, tuple[str, ...]]] = [
     *[(("bench_hil",), o, v) for o, v in [
         ("--duration", NUM), ("--rates", NUM + ("250,x",)), ("--sweep-duration", NUM),
         ("--floor-duration", NUM + ("0.5",)), ("--workdir", DIR), ("--spy-log", FILE_IN),
-        ("--cache-dir", DIR)]],
+        ("--cache-dir", DIR), ("--buses", FILE_IN)]],
     *[(("bench_push",), o, v) for o, v in [
         ("--impulse-lateral", NUM), ("--impulse-forward", NUM), ("--impulse-inward", NUM),
         ("--step", NUM + ("0",)), ("--height", NUM), ("--seeds", INT), ("--jobs", INT)]],

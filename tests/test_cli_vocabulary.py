@@ -185,3 +185,47 @@ def test_hil_run_lcm_url_keeps_ttl_0():
         with pytest.raises(SystemExit):
             ap.parse_args(["--lcm-url", bad])
     assert isinstance(ap, argparse.ArgumentParser)
+
+
+def test_hil_run_buses_go_to_both_children_on_udp_multicast(tmp_path):
+    from drivers.bus_config import load_bus_config
+    from hil.hil_run import build_parser
+    from hil.hil_run_config import buses_on_udp_multicast, controller_argv, fake_robot_argv
+    src = ROOT / "config" / "buses_fd_grouped.toml"
+    udp_src = ROOT / "config" / "buses.toml"
+    a = build_parser().parse_args(["--buses", str(src)])
+    path = buses_on_udp_multicast(a.buses, tmp_path / "buses.toml")
+    got, orig, udp = (load_bus_config(p) for p in (path, src, udp_src))
+    assert got.protocol == orig.protocol and got.protocol.layout == "grouped"
+
+    def layout(c):
+        return [(b.name, b.motors, b.ft, b.imu, b.fd, b.bitrate, b.data_bitrate) for b in c.buses]
+
+    def transport(c):
+        return [(b.interface, b.channel, b.port, b.hop_limit) for b in c.buses]
+    assert layout(got) == layout(orig) and transport(got) == transport(udp)
+    # the fake robot steps physics before replying: the simulation's lock-step deadline
+    assert got.host == dataclasses.replace(orig.host, rx_deadline_ms=udp.host.rx_deadline_ms)
+    assert all(b.sample_point is None and b.restart_ms is None for b in got.buses)
+    # a config already on udp_multicast is used as it is
+    assert buses_on_udp_multicast(udp_src, tmp_path / "x.toml") == udp_src.resolve()
+    assert not (tmp_path / "x.toml").exists()
+    url = "udpm://239.255.76.67:7667?ttl=0"
+    for argv in (controller_argv(a, url, None, path), fake_robot_argv(a, Path("sim.toml"), path)):
+        assert argv[argv.index("--buses") + 1] == str(path)
+    assert "--buses" not in controller_argv(a, url, None) + fake_robot_argv(a, Path("sim.toml"))
+
+
+@pytest.mark.parametrize("content", [None, "not = [toml\n", "[[bus]]\n"])
+def test_hil_run_refuses_a_bad_buses_file_before_starting_anything(tmp_path, content, capsys,
+                                                                   monkeypatch):
+    from hil import hil_run, netns
+    monkeypatch.setattr(netns, "exec_inside", lambda *a, **k: pytest.fail("started"))
+    path = tmp_path / "b.toml"
+    if content is not None:
+        path.write_text(content)
+    with pytest.raises(SystemExit) as e:
+        hil_run.main(["--buses", str(path)])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "hil run: error: --buses: " in err and "Traceback" not in err

@@ -147,3 +147,36 @@ def test_hil_sim_refuses_bad_noise_options_with_status_2(argv, words, capsys):
     assert e.value.code == hil_sim.EXIT_USAGE
     err = capsys.readouterr().err
     assert words in err and "Traceback" not in err
+
+
+def test_hil_sim_buses_option_replaces_the_configs_buses(monkeypatch, capsys):
+    grouped = ROOT / "config" / "buses_fd_grouped.toml"
+    cfg = _main_cfg(monkeypatch, ["--buses", str(grouped)])
+    assert cfg.buses.protocol.layout == "grouped" and cfg.buses.source == str(grouped)
+    assert [b.interface for b in cfg.buses.buses] == ["socketcan"] * 6
+    shipped = _main_cfg(monkeypatch, [])
+    assert shipped.buses.protocol.layout == "per_joint"
+    assert Path(shipped.buses.source).name == "buses.toml"
+    # everything else is the sim config's
+    assert dataclasses.replace(cfg, buses=shipped.buses) == shipped
+
+
+@pytest.mark.parametrize("content, words", [
+    (None, "--buses: no such file"),
+    ("not = [toml\n", "--buses: "),
+    ('[[bus]]\nname = "a"\ninterface = "virtual"\nchannel = "a"\nmotors = ["l_knee"]\n',
+     "--buses: "),                                   # valid TOML, an incomplete robot
+])
+def test_hil_sim_refuses_a_bad_buses_file_with_status_2(tmp_path, content, words, capsys):
+    path = tmp_path / "buses.toml"
+    if content is not None:
+        path.write_text(content)
+    try:
+        rc = hil_sim.main(["--config", str(SIM), "--buses", str(path)])
+    except SystemExit as e:
+        rc = e.code
+    assert rc == hil_sim.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert words in err and "Traceback" not in err
+    if content is not None:
+        assert str(path) in err

@@ -59,6 +59,10 @@ __all__ = ["ControllerProcess", "EXIT_OK", "EXIT_ERROR", "EXIT_USAGE", "EXIT_FAU
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_FAULT, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 WARMUP_STEPS = 3                   # core steps on an INIT sample before the first STAND tick
+# asked every tick: module constants (an enum member is a class attribute look-up)
+_INIT, _READY, _CONTROL = State.INIT, State.READY, Output.CONTROL
+_STOP_STATES = (State.SHUTDOWN, State.DAMPING)
+_clock_ns = time.perf_counter_ns
 
 
 class ControllerProcess:
@@ -172,14 +176,15 @@ class ControllerProcess:
             if self.state_at_shutdown is None:
                 self.state_at_shutdown = sm.state
             sm.shutdown(self._shutdown_reason)
-        if sm.state is State.INIT:
+        if sm.state is _INIT:
             self._init_tick(s)
         elif sm.monitored:
-            why = self.safety.check_devices(robot) or self.safety.check_sensors(
-                s, continuity=sm.output is Output.CONTROL)
+            safety = self.safety
+            why = safety.check_devices(robot) or safety.check_sensors(
+                s, continuity=sm.output is _CONTROL)
             if why:
                 sm.fault(why)
-        if sm.state in (State.SHUTDOWN, State.DAMPING):
+        if sm.state in _STOP_STATES:
             self._shutdown_tick()
         return s
 
@@ -209,8 +214,8 @@ class ControllerProcess:
         any fault) the safe command."""
         sm = self.sm
         self.ran_control = self.observed = False
-        if sm.output is not Output.CONTROL:
-            if self.read_only and sm.state is State.READY:
+        if sm.output is not _CONTROL:
+            if self.read_only and sm.state is _READY:
                 self._observe(s)
             return self._safe
         if sm.controller_reset:
@@ -218,7 +223,7 @@ class ControllerProcess:
             self.safety.reset()
         intent = sm.take_intent()
         cmd = self._safe
-        c0 = time.perf_counter_ns()
+        c0 = _clock_ns()
         try:
             c = self.ctrl.step(s, intent)
         except ControllerError as e:
@@ -233,7 +238,7 @@ class ControllerProcess:
                 sm.after_control(self.ctrl.walking)
                 cmd = c
                 self.ran_control = True
-        self.timer.compute.add((time.perf_counter_ns() - c0) * 1e-3)
+        self.timer.compute.add((_clock_ns() - c0) * 1e-3)
         return cmd
 
     def _observe(self, s: SensorData) -> None:

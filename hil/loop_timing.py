@@ -23,18 +23,33 @@ __all__ = ["Histogram", "LoopTimer", "LATE_WAKEUP_US", "DESCHEDULED_US", "OVERRU
 
 class Histogram:
     """Durations in microseconds: 1-us bins up to ``fine_us``, 100-us bins up to
-    ``max_us`` (above: the last bin; the maximum is kept exactly). O(1) per sample;
-    percentiles on demand from one cumulative sum."""
+    ``max_us`` (above: the last bin; the maximum is kept exactly). O(1) per sample:
+    ``add`` appends the sample's bin to a list (a numpy element update costs more
+    than the rest of ``add``), counted into ``h`` in one ``bincount`` when it is read
+    or the list is ``PENDING`` long; percentiles on demand from one cumulative sum."""
 
     COARSE_US = 100
+    PENDING = 1024
 
     def __init__(self, fine_us: int = 5000, max_us: int = 100_000):
         self.fine = fine_us
         self.nbins = fine_us + (max_us - fine_us) // self.COARSE_US + 1
-        self.h = np.zeros(self.nbins, dtype=np.int64)
+        self._h = np.zeros(self.nbins, dtype=np.int64)
+        self._pending: list[int] = []
         self.n = 0
         self.max = 0.0
         self.total = 0.0
+
+    @property
+    def h(self) -> np.ndarray:
+        """Samples per bin."""
+        if self._pending:
+            self._flush()
+        return self._h
+
+    def _flush(self) -> None:
+        self._h += np.bincount(self._pending, minlength=self.nbins)
+        self._pending = []
 
     def _bin(self, us: float) -> int:
         if us < self.fine:
@@ -46,7 +61,16 @@ class Histogram:
         return float(i if i < self.fine else self.fine + (i - self.fine) * self.COARSE_US)
 
     def add(self, us: float) -> None:
-        self.h[self._bin(us)] += 1
+        if us < self.fine:                     # _bin, inlined
+            i = int(us) if us > 0 else 0
+        else:
+            i = self.fine + int((us - self.fine) // self.COARSE_US)
+            if i >= self.nbins:
+                i = self.nbins - 1
+        p = self._pending
+        p.append(i)
+        if len(p) >= self.PENDING:
+            self._flush()
         self.n += 1
         self.total += us
         if us > self.max:

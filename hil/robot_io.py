@@ -13,7 +13,10 @@ or left without a request are queries too (``conflict_reason``, ``mode_mismatch`
 Per-tick queries read the device objects' attributes directly (no allocation of
 the ``BusHealth`` snapshot, which is built only once a second for the status), and
 take the common answers from the summary the bus keeps when a tick closes
-(``RobotBus.max_age_ticks``, ``all_fresh_now``).
+(``RobotBus.max_age_ticks``, ``all_fresh_now``, ``conflicts_latched``) or from one
+pass over the motors that can only confirm them (``latched``: no fault bit and every
+driver heard from; ``mode_mismatch``: every driver reports its request); anything
+else asks the exact query, so the answers are the same.
 """
 from __future__ import annotations
 
@@ -23,6 +26,9 @@ from drivers import protocol as p
 from drivers.robot_bus import RobotBus
 from robot.types import JointCommands, JointMode, SensorData
 from lcmtypes.messages import DeviceHealth as StatusDevice
+
+_FB_FAULT = int(p.FbStatus.FAULT)          # plain ints: IntFlag operations are slow
+_MODE_MASK = int(p.FbStatus.MODE_MASK)
 
 
 class RobotIO(Protocol):
@@ -105,6 +111,12 @@ class CanRobotIO:
         devices with a bus conflict latched by the host -> ``BUS_CONFLICT``.
         ``fresh_only``: only drivers whose feedback of this tick arrived (the fault bit
         of a stale driver is old news, e.g. just after a CLEAR_FAULT)."""
+        if not self.bus.conflicts_latched:
+            for m in self.motors:        # the common answer: MotorDriver.latched, inlined
+                if m.fb_status & _FB_FAULT or not m.ever_fresh:
+                    break
+            else:
+                return {}
         out: dict[str, str] = {}
         if self.bus.conflicts_latched:
             for d in self.devices:
@@ -138,7 +150,11 @@ class CanRobotIO:
     def mode_mismatch(self) -> list[tuple[str, str]]:
         """(joint, why) of drivers whose mode disagrees with the request beyond the
         retry (an impostor's MOTOR_MODE, a restarted driver; ``RobotBus.mode_mismatch``)."""
-        return self.bus.mode_mismatch()
+        for m in self.motors:            # the common answer: each reports its request
+            want = m.requested_mode
+            if want is not None and m.fb_status & _MODE_MASK != want:
+                return self.bus.mode_mismatch()
+        return []
 
     def all_damping(self) -> bool:
         return all(m.ever_fresh and m.reported_mode == JointMode.DAMPING for m in self.motors)

@@ -29,9 +29,13 @@ Checks:
 The control core's ``ControllerError`` (NaN, estimator failure) is turned into a
 FAULT by the loop itself.
 
-Every tick runs these checks, so each is one vectorised test for the common case
-(all finite, nothing beyond a limit) and the loop that names the joint or field runs
-only once something is wrong; the answers are the same either way.
+Every tick runs these checks, so the common case (all finite, nothing beyond a
+limit, no joint near a jump) is one conservative test over a preallocated buffer per
+check (``_sensors_finite``, ``_joints_still``, ``_output_nominal``, ``_upright``): it
+only ever answers "certainly nothing to report", and anything else runs the exact
+checks (``_check_sensors_exact``, ``_check_output_exact``), which name the joint or
+field; the messages, their order of precedence and the state kept between ticks are
+the same either way (tests/test_process_cost.py).
 """
 from __future__ import annotations
 
@@ -79,6 +83,11 @@ def tilt_rad(quat_wxyz) -> float:
     return math.acos(max(-1.0, min(1.0, c)))
 
 
+_SENSOR_VALUES = 3 * N_JOINTS + 4 * 3 + 4 + 3 + 3   # q, qd, tau, two wrenches, IMU
+_COMMAND_VALUES = 6 * N_JOINTS          # q_des, qd_des, kp, kd, tau_ff, tau (and q): below
+_FAR = float(np.finfo(float).max)       # |x| <= this: finite
+
+
 class SafetyMonitor:
     def __init__(self, spec: SafetySpec, params: ControllerParams, q_lo, q_hi):
         if len(spec.torque_limit_nm) != N_JOINTS:
@@ -92,14 +101,44 @@ class SafetyMonitor:
         self.cp_limit = spec.cp_fall_factor * self.d_inf
         self._sat_lim = 0.99 * self.tau_lim
         self._sat = np.zeros(N_JOINTS, dtype=np.int64)
+        self._sat_zero = True               # every _sat counter is 0
         self.checks = 0
         self._prev: tuple[float, np.ndarray, np.ndarray] | None = None   # last fresh (t, q, |qd|)
         # samples further apart than this are not compared (the stale-device check
         # faults before; after INIT the first sample only starts the record)
         self._max_gap_s = (spec.stale_ticks + 1) / params.rate_hz
+        self._init_fast_paths()
+
+    def _init_fast_paths(self) -> None:
+        """Buffers and bounds of the common-case tests (module docstring)."""
+        spec = self.spec
+        self._sbuf = np.empty(_SENSOR_VALUES)
+        self._sok = np.empty(_SENSOR_VALUES, dtype=bool)
+        self._dq = np.empty(N_JOINTS)
+        # the output test: [q_des, qd_des, kp, kd | tau_ff | tau | q] within [lo, hi]
+        # <=> finite commands, |tau_ff| <= limit, |tau| < saturation (the largest float
+        # below it: strict), q within the range; the exact checks' conditions, negated
+        n = N_JOINTS
+        below_sat = np.nextafter(self._sat_lim, -np.inf)
+        tau_ff = np.minimum(self.tau_lim, _FAR)       # (an infinite limit: still finite)
+        # (with no saturation the counters are 0, which fires only for a limit below 1)
+        self._fast_output = spec.torque_saturation_ticks >= 1
+        try:                                # joint ranges as given, one per joint
+            q_lo, q_hi = np.broadcast_to(self.q_lo, (n,)), np.broadcast_to(self.q_hi, (n,))
+        except ValueError:                  # (the exact check says what is wrong)
+            q_lo = q_hi = np.full(n, np.nan)
+            self._fast_output = False
+        self._ohi = np.concatenate((np.full(4 * n, _FAR), tau_ff, below_sat, q_hi))
+        self._olo = np.concatenate((np.full(4 * n, -_FAR), -tau_ff, -below_sat, q_lo))
+        self._obuf = np.empty(_COMMAND_VALUES + n)
+        self._ok_hi = np.empty(_COMMAND_VALUES + n, dtype=bool)
+        self._ok_lo = np.empty(_COMMAND_VALUES + n, dtype=bool)
+        # cos of the tilt limit, with a margin far beyond the rounding of _upright's sum
+        self._upright_c = math.cos(min(max(spec.max_tilt_rad, 0.0), math.pi)) + 1e-9
 
     def reset(self) -> None:
         self._sat[:] = 0
+        self._sat_zero = True
         self._prev = None
 
     # ----------------------------------------------------------------- inputs
@@ -126,6 +165,28 @@ class SafetyMonitor:
         motors are damped, nothing is built on the old samples, and the core starts
         from the present one on the next stand (a fake robot reset there is the usual
         way back after a fall)."""
+        if self._sensors_finite(s):
+            if continuity:
+                return self._check_continuity(s)
+            self._prev = None
+            return None
+        return self._check_sensors_exact(s, continuity)
+
+    def _sensors_finite(self, s: SensorData) -> bool:
+        """True: every sensor value is finite (copied into one buffer, one test; the
+        first False of the mask, if any, found by ``argmin``). False: something is
+        not, or a field is missing or odd-shaped: ``_check_sensors_exact`` decides."""
+        b, ok = self._sbuf, self._sok
+        try:
+            np.concatenate((s.q, s.qd, s.tau, s.ft_left.force, s.ft_left.torque,
+                            s.ft_right.force, s.ft_right.torque,
+                            s.imu.quat_wxyz, s.imu.gyro, s.imu.accel), out=b)
+        except (ValueError, TypeError):
+            return False
+        np.isfinite(b, out=ok)
+        return bool(ok[ok.argmin()])
+
+    def _check_sensors_exact(self, s: SensorData, continuity: bool) -> str | None:
         try:
             if np.isfinite(np.concatenate((s.q, s.qd, s.tau, s.ft_left.force, s.ft_left.torque,
                                            s.ft_right.force, s.ft_right.torque,
@@ -158,6 +219,8 @@ class SafetyMonitor:
         dt = float(s.t) - t0
         if not 0.0 < dt <= self._max_gap_s:
             return None
+        if self._joints_still(q, q0):
+            return None
         jump = np.abs(q - q0)
         allowed = 2.0 * np.maximum(v, v0) * dt + self.spec.joint_jump_rad
         bad = jump > allowed
@@ -169,11 +232,77 @@ class SafetyMonitor:
                 f"its measured velocity allows {allowed[i]:.3f} rad (the robot's state changed "
                 "under the controller: plant reset, encoder fault?)")
 
+    def _joints_still(self, q: np.ndarray, q0: np.ndarray) -> bool:
+        """True: no joint moved by more than ``joint_jump_rad``, the least the jump
+        check allows (its allowance adds a velocity term >= 0 to it), so none jumped.
+        False: not known."""
+        d = self._dq
+        try:
+            np.subtract(q, q0, out=d)       # = the exact check's q - q0
+        except ValueError:                  # odd shapes: the exact check
+            return False
+        np.abs(d, out=d)
+        return bool(d[d.argmax()] <= self.spec.joint_jump_rad)
+
     # ----------------------------------------------------------------- outputs
     def check_output(self, s: SensorData, cmd: JointCommands, tel: Telemetry) -> str | None:
         """``tel``: the telemetry, or anything with its ``cp``, ``foot_l`` and ``foot_r``
         (``WalkingController.fall_state``: the same values without building it)."""
         self.checks += 1
+        if self._fast_output and self._output_nominal(s, cmd):
+            if not self._sat_zero:           # nothing saturated: every counter restarts
+                self._sat[:] = 0
+                self._sat_zero = True
+        else:
+            why = self._check_output_exact(s, cmd)
+            if why:
+                return why
+        if not self._upright(s.imu.quat_wxyz):
+            tilt = tilt_rad(s.imu.quat_wxyz)
+            if tilt > self.spec.max_tilt_rad:
+                return f"fall: IMU tilt {tilt:.2f} rad beyond {self.spec.max_tilt_rad:g} rad"
+        cp = tel.cp
+        d = min(math.hypot(cp[0] - tel.foot_l[0], cp[1] - tel.foot_l[1]),
+                math.hypot(cp[0] - tel.foot_r[0], cp[1] - tel.foot_r[1]))
+        if d > self.cp_limit:
+            return (f"fall: capture point {d:.2f} m from the nearest foot, beyond "
+                    f"{self.spec.cp_fall_factor:g} x d_inf = {self.cp_limit:.2f} m "
+                    f"(not capturable)")
+        return None
+
+    def _output_nominal(self, s: SensorData, cmd: JointCommands) -> bool:
+        """True: finite commands, every |tau_ff| within its limit, every joint within
+        its range, no measured torque at the saturation level (``_init_fast_paths``).
+        False: something to report or not known: ``_check_output_exact`` decides."""
+        b = self._obuf
+        q_des, qd_des, kp, kd, tau_ff, tau, q = parts = (
+            cmd.q_des, cmd.qd_des, cmd.kp, cmd.kd, cmd.tau_ff, s.tau, s.q)
+        try:
+            if not (len(q_des) == len(qd_des) == len(kp) == len(kd) == len(tau_ff)
+                    == len(tau) == len(q) == N_JOINTS):      # each at its bounds' place
+                return False
+            np.concatenate(parts, out=b)
+        except (ValueError, TypeError):
+            return False
+        hi, lo = self._ok_hi, self._ok_lo
+        np.less_equal(b, self._ohi, out=hi)
+        np.greater_equal(b, self._olo, out=lo)
+        return bool(hi[hi.argmin()] and lo[lo.argmin()])
+
+    def _upright(self, quat_wxyz) -> bool:
+        """True: the IMU tilt is certainly within ``max_tilt_rad`` (its cosine, summed
+        in another order than ``tilt_rad``, beyond the limit's by a margin). False:
+        not known: ``tilt_rad`` decides."""
+        try:
+            w, x, y, z = quat_wxyz.tolist()
+            n = w * w + x * x + y * y + z * z
+            return n > 0.0 and 1.0 - 2.0 * (x * x + y * y) / n >= self._upright_c
+        except (AttributeError, ValueError, TypeError, ZeroDivisionError):
+            return False
+
+    def _check_output_exact(self, s: SensorData, cmd: JointCommands) -> str | None:
+        """Command finiteness, torque and joint limits, torque saturation (counters
+        updated): the first of them to report, in that order."""
         tau_ff = cmd.tau_ff
         if not np.isfinite(np.concatenate((cmd.q_des, cmd.qd_des, cmd.kp, cmd.kd,
                                            tau_ff))).all():
@@ -197,19 +326,10 @@ class SafetyMonitor:
         sat = self._sat
         sat += 1                                     # consecutive saturated ticks
         sat *= np.abs(s.tau) >= self._sat_lim        # ... reset where not saturated
+        self._sat_zero = False
         n = self.spec.torque_saturation_ticks
         if sat.max() >= n:
             i = int(np.argmax(sat))
             return (f"torque limit: {JOINT_NAMES[i]} saturated at {s.tau[i]:.1f} N*m "
                     f"(limit {self.tau_lim[i]:g}) for {n} ticks")
-        tilt = tilt_rad(s.imu.quat_wxyz)
-        if tilt > self.spec.max_tilt_rad:
-            return f"fall: IMU tilt {tilt:.2f} rad beyond {self.spec.max_tilt_rad:g} rad"
-        cp = tel.cp
-        d = min(math.hypot(cp[0] - tel.foot_l[0], cp[1] - tel.foot_l[1]),
-                math.hypot(cp[0] - tel.foot_r[0], cp[1] - tel.foot_r[1]))
-        if d > self.cp_limit:
-            return (f"fall: capture point {d:.2f} m from the nearest foot, beyond "
-                    f"{self.spec.cp_fall_factor:g} x d_inf = {self.cp_limit:.2f} m "
-                    f"(not capturable)")
         return None

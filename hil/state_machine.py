@@ -151,6 +151,7 @@ class StateMachine:
         self._state = s
         self._output = Output.CONTROL if s in CONTROL_STATES else Output.SAFE
         self._monitored = s in MONITORED_STATES
+        self._done = s is State.EXIT
 
     @property
     def output(self) -> Output:
@@ -166,7 +167,7 @@ class StateMachine:
 
     @property
     def done(self) -> bool:
-        return self.state is State.EXIT
+        return self._done
 
     def ticks_in_state(self) -> int:
         return self.tick - self._entered
@@ -361,9 +362,10 @@ class StateMachine:
 
     def take_intent(self) -> OperatorIntent:
         """The core's intent for this tick (a stop is a one-tick pulse)."""
-        if self.state is State.STAND:
+        state = self._state                 # (per tick: the attribute, not the property)
+        if state is State.STAND:
             return _STAND
-        if self.state in (State.WALK, State.STOPPING) and self._walk is not None:
+        if (state is State.WALK or state is State.STOPPING) and self._walk is not None:
             w = self._walk
             stop = self._stop_pulse
             self._stop_pulse = False
@@ -375,7 +377,8 @@ class StateMachine:
 
     def after_control(self, walking: bool) -> None:
         """After the core's step: WALK/STOPPING end when the plan is back to stand."""
-        if self.state in (State.WALK, State.STOPPING):
+        state = self._state
+        if state is State.WALK or state is State.STOPPING:
             if walking:
                 self.walk_started = True
             elif self.walk_started:

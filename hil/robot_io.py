@@ -117,6 +117,10 @@ class CanRobotIO:
                     break
             else:
                 return {}
+        return self.latched_scan(fresh_only)
+
+    def latched_scan(self, fresh_only: bool = False) -> dict[str, str]:
+        """``latched`` by a scan of every device (what it falls back to)."""
         out: dict[str, str] = {}
         if self.bus.conflicts_latched:
             for d in self.devices:

@@ -282,7 +282,7 @@ def _commands_after_stall(frames: list[dict], bus: str = "leg_l_lower") -> dict:
     counter = None
     answered: dict[int, bool] = {}
     first_unanswered = damping_at = None
-    blind = nonzero_after = after = late = 0
+    blind = nonzero_after = after = late = cmds = 0
     for f in (f for f in frames if f["bus"] == bus):
         k = f["kind"]
         if k == "sync":
@@ -299,6 +299,7 @@ def _commands_after_stall(frames: list[dict], bus: str = "leg_l_lower") -> dict:
         elif k == "motor_mode" and f["mode"] == h.DAMPING and damping_at is None:
             damping_at = seq
         elif k == "motor_cmd":
+            cmds += 1
             if damping_at is None and first_unanswered is not None and f["kp"] > 0:
                 blind += 1
             elif damping_at is not None:
@@ -311,7 +312,8 @@ def _commands_after_stall(frames: list[dict], bus: str = "leg_l_lower") -> dict:
             "unanswered_syncs": sum(1 for v in answered.values() if not v),
             "late_feedback_frames": late,
             "impedance_cmds_on_stale_feedback": blind,
-            "cmds_after_damping_request": after, "nonzero_cmds_after_damping_request": nonzero_after}
+            "cmds_after_damping_request": after, "nonzero_cmds_after_damping_request": nonzero_after,
+            "motor_cmds": cmds}
 
 
 def scenario_plant_reset(work: Path, res: dict) -> None:

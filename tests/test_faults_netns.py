@@ -128,9 +128,16 @@ def test_realtime_stall_of_the_fake_robot_faults_and_damps(tmp_path, can_transpo
     # stale device, while standing or before it: what the system must do then). Such a
     # run says nothing about the stall, so it is run again, at most five times; the
     # assertions below hold for the run that reached the stall, and every attempt is
-    # printed.
+    # printed. So is a run whose tap (a thread of this test process, on a CPU the two
+    # real-time processes leave it) lost the bus's traffic: the controller commands each
+    # of the bus's 3 motors on every tick, so a record with fewer commands than SYNCs is
+    # the tap's loss, and says nothing about what the controller sent.
     for attempt in range(5):
         res = _run("sim_stall", tmp_path / f"attempt{attempt}", can_transport)
+        w = res.get("stall", {}).get("wire")
+        if w is not None and w["motor_cmds"] < w["syncs"]:
+            print(f"stall attempt {attempt}: the tap lost the bus's traffic: {w}")
+            continue
         if "stall" in res or "HarnessError" not in str(res.get("error", "")):
             break                          # reached the stall, or failed otherwise
         print(f"stall attempt {attempt}: no stall injected: {str(res.get('error'))[:300]}")

@@ -76,30 +76,7 @@ class LayoutRig(h.Rig):
         return super().start_controller(("--buses", str(self.buses), *extra), timeout_s)
 
     def tap(self):
-        return LayoutTap(self.bus_cfg.buses)
-
-
-class LayoutTap(h.CanTap):
-    """The harness's tap, also decoding the grouped frames: a grouped frame's slots as
-    ``slots`` (each its per-device frame's fields)."""
-
-    def _decode(self, r):
-        from can.interfaces.udp_multicast.utils import unpack_message
-
-        from drivers import codec
-        i, t_ns, data = r
-        try:
-            msg = unpack_message(data)
-            d = codec.decode(msg.arbitration_id, bytes(msg.data), msg.is_extended_id,
-                             msg.is_remote_frame)
-        except Exception:  # noqa: BLE001 - not a protocol frame: keep it visible
-            return {"bus": self.names[i], "t_ns": t_ns, "kind": "undecodable", "node": -1}
-        f = {"bus": self.names[i], "t_ns": t_ns, "kind": d.kind, "node": d.node}
-        if hasattr(d.value, "_asdict"):
-            f.update(d.value._asdict())
-        else:
-            f["slots"] = [v._asdict() for v in d.value]
-        return f
+        return h.CanTap(self.bus_cfg.buses)      # it decodes grouped frames' slots too
 
 
 def _script(work: Path, *entries: dict) -> Path:

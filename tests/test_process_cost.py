@@ -260,23 +260,8 @@ def outcome(fn, *args):
 
 # ------------------------------------------------------------------- RobotIO
 def exact_latched(robot: CanRobotIO, fresh_only: bool) -> dict[str, str]:
-    """``CanRobotIO.latched`` without its common-answer pass."""
-    out: dict[str, str] = {}
-    if robot.bus.conflicts_latched:
-        for d in robot.devices:
-            if d.conflict_latched:
-                out[d.label] = p.Fault.BUS_CONFLICT.name
-    for m in robot.motors:
-        if fresh_only and m.age_ticks != 0:
-            continue
-        if m.latched:
-            if m.fb_status & p.FbStatus.TIMEOUT:
-                out[m.joint] = "TIMEOUT"
-            elif m.fault != p.Fault.NONE:
-                out[m.joint] = m.fault.name
-            else:
-                out[m.joint] = "DRIVER_FAULT"
-    return out
+    """``CanRobotIO.latched`` without its common-answer pass: the full scan."""
+    return robot.latched_scan(fresh_only)
 
 
 @pytest.fixture

@@ -55,6 +55,17 @@ def _cluster(s: str) -> str:
         raise argparse.ArgumentTypeError(str(e).removeprefix("--cluster ")) from None
 
 
+def write_outputs(a, doc: dict, rows: list[dict], write_csv, plot, what: str) -> None:
+    """--csv and --png of a finished sweep (each written only when asked for), the plot
+    titled with the sweep and the commit its results file was made at."""
+    if a.csv:
+        write_csv(a.csv, rows)
+        print(f"wrote {a.csv}")
+    if a.png:
+        plot(rows, a.png, title=f"hil bench {what}, commit {str(doc['provenance']['commit'])[:10]}")
+        print(f"wrote {a.png}")
+
+
 def latency_option(p) -> None:
     """--latency-ticks, for every sweep of direct-mode runs."""
     p.add_argument("--latency-ticks", type=int_arg(0, MAX_LATENCY_TICKS), default=0,
@@ -187,14 +198,9 @@ def _push(a, ap: ArgParser) -> int:
     print(f"mass {doc['mass_kg']:.1f} kg, omega {doc['omega']:.3f} 1/s; "
           f"IHMC levels in Ns at this mass (m * dv)")
     _print_table(rows)
-    if a.csv:
-        from hil.bench.tables import write_csv
-        write_csv(a.csv, rows)
-        print(f"wrote {a.csv}")
-    if a.png:
-        from hil.bench.heatmap import plot_envelope
-        plot_envelope(rows, a.png, title=f"hil bench push, commit {str(doc['provenance']['commit'])[:10]}")
-        print(f"wrote {a.png}")
+    from hil.bench.heatmap import plot_envelope
+    from hil.bench.tables import write_csv
+    write_outputs(a, doc, rows, write_csv, plot_envelope, "push")
     return 0
 
 

@@ -91,15 +91,9 @@ def run(a, ap) -> int:
     except CellError as e:
         print(f"hil bench: error: {e}", file=sys.stderr)
         return 1
-    from hil.bench.ablation_table import ladder_text, write_csv
+    from hil.bench.ablation_table import ladder_text, plot_ladder, write_csv
     print(ladder_text(doc, rows))
-    if a.csv:
-        write_csv(a.csv, rows)
-        print(f"wrote {a.csv}")
-    if a.png:
-        from hil.bench.ablation_table import plot_ladder
-        plot_ladder(rows, a.png, title=f"hil bench ablation, commit {str(doc['provenance']['commit'])[:10]}")
-        print(f"wrote {a.png}")
+    b.write_outputs(a, doc, rows, write_csv, plot_ladder, "ablation")
     return 0
 
 

@@ -103,13 +103,8 @@ def run(a, ap) -> int:
     for v in a.variants:
         print(f"{v}: largest step-down survived by every seed (and every smaller one): "
               f"{cm(largest_step_down(rows, v))}; by at least one seed: {cm(largest_step_down_any(rows, v))}")
-    if a.csv:
-        write_csv(a.csv, rows)
-        print(f"wrote {a.csv}")
-    if a.png:
-        plot_curves(rows, a.png, title=f"hil bench terrain ({seeds} seeds), commit "
-                                       f"{str(doc['provenance']['commit'])[:10]}")
-        print(f"wrote {a.png}")
+    from hil.bench_cli import write_outputs
+    write_outputs(a, doc, rows, write_csv, plot_curves, f"terrain ({seeds} seeds)")
     return 0
 
 

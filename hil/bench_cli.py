@@ -10,7 +10,8 @@ inward) and phase of the gait (single support 0.05..0.95, double support), the l
 survived push by bisection, as an impulse over 0.1 s and as a 50 ms velocity change,
 beside the LIP capturability bounds of this robot (hil.bench.capturability).
 --latency-ticks N delays every tick's commands by N control periods
-(sim_target.direct.DirectLoop); --transport can is not yet there.
+(sim_target.direct.DirectLoop); --transport can runs every cell over the CAN path
+(hil.can_loop.CanLoop: controller process, drivers and fake robot in one process).
 """
 from __future__ import annotations
 
@@ -73,6 +74,20 @@ def latency_option(p) -> None:
                         "(default 0, as the lock-step CAN path)")
 
 
+def transport_option(p) -> None:
+    """--transport, for every sweep of scenario runs."""
+    p.add_argument("--transport", choices=("direct", "can"), default="direct",
+                   help="direct: the core beside MuJoCo (sim_target.direct); can: the whole host side "
+                        "(controller process, safety, drivers, codec) against the fake robot over "
+                        "python-can virtual, in one process, lock-step (hil.can_loop; about 3x slower)")
+
+
+def transport_check(o, ap) -> None:
+    if o.transport == "can" and o.latency_ticks:
+        ap.error("--latency-ticks: direct mode only; over CAN the sensors' latency is "
+                 f"config/sim_can.toml's [latency], got {o.latency_ticks} with --transport can")
+
+
 def grid_options(p) -> None:
     """The options of `hil bench push`'s grid and runs (also `hil bench ablation`'s): the
     push, the replicas, the grid, where the cells run, the results file (not --csv/--png)."""
@@ -87,7 +102,7 @@ def grid_options(p) -> None:
                    help="replicas per magnitude over noise seeds 0..R-1, all must survive (default 3; quick 1)")
     p.add_argument("--rate-hz", type=float_arg(50.0, 2000.0, "Hz"), default=None,
                    help="control rate (default: config/controller.toml's rate_hz)")
-    p.add_argument("--transport", choices=("direct", "can"), default="direct")
+    transport_option(p)
     latency_option(p)
     p.add_argument("--resolution-ns", type=float_arg(0.5, 20.0, "Ns"), default=None,
                    help="bisection resolution (default 1 Ns; quick 4)")
@@ -140,7 +155,8 @@ def _options(a, ap: ArgParser):
             else (QUICK[name] if a.quick else getattr(base, name)))
     o = PushOptions(payload_kg=a.payload_kg, noise_scale=a.noise_scale, seeds=pick("seeds"), rate_hz=a.rate_hz,
                     resolution_ns=pick("resolution_ns"), start_ns=pick("start_ns"), steps=pick("steps"),
-                    latency_ticks=a.latency_ticks)
+                    latency_ticks=a.latency_ticks, transport=a.transport)
+    transport_check(o, ap)
     if o.seeds > 1 and o.noise_scale == 0.0:
         ap.error(f"--seeds: with --noise-scale 0 every seed is the same run; give --seeds 1, got {o.seeds}")
     if o.start_ns < o.resolution_ns:
@@ -175,8 +191,6 @@ def _push(a, ap: ArgParser) -> int:
     from hil.bench.push_cell import REPLICA_RULE, CellError
     from hil.bench.push_sweep import ROBUST_RULE, run_push_sweep
     from hil.bench.results_file import ResultsFileError
-    if a.transport != "direct":
-        ap.error("--transport: can is not yet supported by `hil bench push` (direct only)")
     if a.cluster:
         try:
             import distributed  # noqa: F401 - checked before any cell runs

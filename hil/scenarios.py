@@ -21,6 +21,7 @@ from hil.control.params import ControllerParams
 from robot.types import Gait, OperatorIntent, Telemetry
 from hil.push_recovery import PushRecovery
 from hil.controller_config import load_controller_params
+from hil.scenario_log import KeepLastSensors, ScenarioLog
 
 if TYPE_CHECKING:  # the simulator is imported when a scenario runs, never with this module
     from sim_target.direct import DirectLoop
@@ -29,6 +30,7 @@ if TYPE_CHECKING:  # the simulator is imported when a scenario runs, never with 
 DIRECTIONS = {"left": (0.0, 1.0), "right": (0.0, -1.0), "forward": (1.0, 0.0), "backward": (-1.0, 0.0)}
 ABLATIONS = ("none", "no-step-time", "no-step-position", "no-adjustors")
 SUPPORTS = ("single", "double")   # run_push: the support phase the push starts in
+TRANSPORTS = ("direct", "can")    # ScenarioOptions.transport
 
 
 @dataclass
@@ -43,6 +45,7 @@ class ScenarioOptions:
     record: bool = False               # keep the telemetry trace (tests, plots)
     log: str | None = None             # write the run as the HIL's LCM log (ScenarioLog)
     latency_ticks: int = 0             # control-loop latency in periods (sim_target.direct.DirectLoop)
+    transport: str = "direct"          # direct (DirectLoop) | can (hil.can_loop.CanLoop: the CAN path in-process)
 
 
 @dataclass
@@ -105,6 +108,11 @@ class Run:
             raise ValueError(f"--payload-kg must be in [0, 40] kg, got {opts.payload_kg}")
         if not (0.0 <= opts.noise_scale <= 10.0) or not math.isfinite(opts.noise_scale):
             raise ValueError(f"--noise-scale must be in [0, 10], got {opts.noise_scale}")
+        if opts.transport not in TRANSPORTS:
+            raise ValueError(f"transport must be one of {', '.join(TRANSPORTS)}, got {opts.transport!r}")
+        if opts.transport == "can" and (opts.latency_ticks or opts.log):
+            raise ValueError("--latency-ticks and --log are direct mode's; over CAN the sensors' latency "
+                             "is config/sim_can.toml's [latency]")
         self.name, self.opts, self.p = name, opts, params or controller_params(opts)
         from sim_target.direct import DirectLoop
         from sim_target.robot_sim import RobotSim
@@ -116,9 +124,13 @@ class Run:
         self.log: ScenarioLog | None = None
         if opts.log:
             # the log's telemetry carries the joint state the controller was given
-            model = _KeepLastSensors(model)
+            model = KeepLastSensors(model)
             self.log = ScenarioLog(opts.log, self.p.rate_hz)
-        self.loop = DirectLoop(self.sim, self.ctrl, model, opts.latency_ticks)
+        if opts.transport == "can":
+            from hil.can_loop import CanLoop
+            self.loop = CanLoop(self.sim, self.ctrl, self.p, opts.seed, opts.noise_scale)
+        else:
+            self.loop = DirectLoop(self.sim, self.ctrl, model, opts.latency_ticks)
         self.trace: list[Telemetry] | None = [] if (opts.record or opts.plot) else None
         self.max_cp_err = 0.0
         self.fall_time: float | None = None
@@ -190,72 +202,6 @@ class Run:
         if self.opts.plot:
             plot_result(res, self.opts.plot, seed=self.opts.seed, ablation=self.opts.ablation)
         return res
-
-
-class _KeepLastSensors:
-    """A sensor model that remembers its last output (for the log's joint state)."""
-
-    def __init__(self, model):
-        self.model, self.last = model, None
-
-    def apply(self, s):
-        self.last = self.model.apply(s)
-        return self.last
-
-
-class ScenarioLog:
-    """The LCM log the HIL writes, from a direct-mode run: telemetry at the controller
-    process's decimation (``lcm.telemetry_rate_hz`` of config/controller_process.toml),
-    ground truth at the fake robot's rate, each push as a sim command, all encoded by
-    lcmtypes.codec. Event and message times are the simulation time in microseconds, so
-    the log of a seeded run is the same every time."""
-
-    PROCESS_CONFIG = "controller_process.toml"
-    GROUND_TRUTH_RATE_HZ = 20.0        # sim_target.lcm_sim_bridge's default gt_rate_hz
-
-    def __init__(self, path: str, control_rate_hz: float):
-        import lcm
-
-        from hil.lcm_bridge import TelemetryPublisher
-        from hil.process_config import LIMITS, LcmSpec
-        from robot.config import check_number, config_path, read_toml
-        src = config_path(self.PROCESS_CONFIG)
-        # only this one field: the rest of the process config is the CAN side's
-        rate = read_toml(src).get("lcm", {}).get("telemetry_rate_hz", LcmSpec.telemetry_rate_hz)
-        check_number("lcm.telemetry_rate_hz", rate, LIMITS, src)
-        self.decimation = TelemetryPublisher.decimation_for(control_rate_hz, float(rate))
-        self.gt_every = TelemetryPublisher.decimation_for(control_rate_hz, self.GROUND_TRUTH_RATE_HZ)
-        self._log = lcm.EventLog(str(path), "w", overwrite=True)
-        self.seq = {"tel": 0, "truth": 0, "push": 0}
-
-    def _write(self, kind: str, channel: str, t: float, msg) -> None:
-        self.seq[kind] += 1
-        utime = int(round(t * 1e6))
-        msg.seq, msg.utime = self.seq[kind], utime
-        self._log.write_event(utime, channel, msg.encode())
-
-    def tick(self, tick: int, t: float, tel: Telemetry, sensors, sim: RobotSim) -> None:
-        from lcmtypes import channels, codec
-        from lcmtypes.messages import GroundTruth
-        if tick % self.decimation == 0:
-            self._write("tel", channels.TELEMETRY, t, codec.telemetry_to_lcm(tel, sensors, tick=tick))
-        # on the ticks the fall check reads the ground truth too (Run.on_tick: every 5th)
-        if (tick + 1) % self.gt_every == 0:
-            g = sim.ground_truth()
-            gt = GroundTruth(float(g.t), np.asarray(g.com, float), np.asarray(g.com_vel, float),
-                             np.asarray(g.cp, float), bool(g.contact[0]), bool(g.contact[1]), bool(g.fallen))
-            self._write("truth", channels.GROUND_TRUTH, t, codec.ground_truth_to_lcm(gt))
-
-    def push(self, t: float, impulse: float, direction: str, duration: float) -> None:
-        from lcmtypes import channels, codec
-        from lcmtypes.messages import PushParams, SimCommand, SimCommandKind
-        cmd = SimCommand(SimCommandKind.PUSH, self.seq["push"] + 1, PushParams(impulse, direction, duration))
-        self._write("push", channels.SIM_COMMAND, t, codec.sim_command_to_lcm(cmd))
-
-    def close(self) -> None:
-        if self._log is not None:
-            self._log.close()
-            self._log = None
 
 
 def plot_result(res: ScenarioResult, path: str, seed: int | None = None, ablation: str | None = None) -> None:

@@ -100,7 +100,7 @@ def test_json_and_csv_shape(tmp_path, calls, capsys):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["push", "--transport", "can"], "not yet"),
+    (["push", "--transport", "can", "--latency-ticks", "1"], "--latency-ticks"),
     (["push", "--seeds", "3", "--noise-scale", "0"], "--seeds"),
     (["push", "--cluster", "localhost:8786"], "--cluster"),
     (["push", "--directions", "sideways"], "--directions"),

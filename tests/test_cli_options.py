@@ -162,7 +162,7 @@ ROWS: list[tuple[tuple[str, ...], str, tuple[str, ...]]] = [
     *[(("bench", "terrain"), o, v) for o, v in [
         ("--seeds", INT), ("--block-heights", NUM + ("0.02,x", "0.2")), ("--step-downs", NUM + ("0.5",)),
         ("--variants", CHOICE + ("adjustors,x",)), ("--noise-scale", NUM), ("--payload-kg", NUM),
-        ("--latency-ticks", INT), ("--jobs", INT), ("--cluster", URL), ("--output", FILE_OUT + ("out.txt",)),
+        ("--transport", CHOICE), ("--latency-ticks", INT), ("--jobs", INT), ("--cluster", URL), ("--output", FILE_OUT + ("out.txt",)),
         ("--csv", FILE_OUT), ("--png", IMAGE_OUT)]],
     *[(("bench", "report"), o, v) for o, v in [
         ("--results-md", FILE_OUT), ("--figures", DIR)]],

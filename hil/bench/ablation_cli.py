@@ -69,8 +69,6 @@ def run(a, ap) -> int:
     from hil.bench.push_cell import REPLICA_RULE, CellError
     from hil.bench.push_sweep import ROBUST_RULE
     from hil.bench.results_file import ResultsFileError
-    if a.transport != "direct":
-        ap.error("--transport: can is not yet supported by `hil bench ablation` (direct only)")
     if a.cluster:
         import importlib.util
         if importlib.util.find_spec("distributed") is None:     # checked before any cell runs

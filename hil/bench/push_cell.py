@@ -27,16 +27,21 @@ class PushOptions:
     cap_ns: float = 200.0           # run_push's largest impulse
     steps: int = 12                 # run_push's steps (4 of warm-up before the push)
     latency_ticks: int = 0          # control-loop latency (sim_target.direct.DirectLoop)
+    transport: str = "direct"       # direct | can (hil.can_loop.CanLoop)
 
     def to_json(self) -> dict:
-        return without_default_latency(dataclasses.asdict(self))
+        return without_later_defaults(dataclasses.asdict(self))
 
 
-def without_default_latency(d: dict) -> dict:
-    """Results files made before the latency option resume with it at 0: a latency of 0
-    is left out of the options a results file is matched on."""
-    if d.get("latency_ticks") == 0:
-        del d["latency_ticks"]
+# options added after results files existed, at their defaults: left out of the options a
+# results file is matched on, so that the older files resume
+LATER_DEFAULTS = {"latency_ticks": 0, "transport": "direct"}
+
+
+def without_later_defaults(d: dict) -> dict:
+    for k, v in LATER_DEFAULTS.items():
+        if k in d and d[k] == v:
+            del d[k]
     return d
 
 
@@ -70,7 +75,7 @@ def measure_cell(cell: PushCell, o: PushOptions, params, key: str) -> dict:
     def survives(impulse: float) -> bool:
         for seed in range(o.seeds):
             opts = ScenarioOptions(seed=seed, payload_kg=o.payload_kg, noise_scale=o.noise_scale, params=params,
-                                   latency_ticks=o.latency_ticks)
+                                   latency_ticks=o.latency_ticks, transport=o.transport)
             r = run_push(direction, impulse, push_duration=FORMS[cell.form], phase=cell.phase, inward=inward,
                          steps=o.steps, opts=opts, support=cell.support)
             if not r.extra["pushed"]:

@@ -13,6 +13,8 @@ A file without a stored command gets one rebuilt from its options and grid.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import os
 import shlex
@@ -95,7 +97,7 @@ def rebuilt_command(doc: dict, name: str) -> str:
         parts = [p[1:] for p in parts]
     grid = [p for p in parts if len(p) == 5]
     opts = doc.get("options", {})
-    base = PushOptions().to_json()
+    base = dataclasses.asdict(PushOptions())     # with the options a file may leave out
     for k, v in opts.items():
         if k in base and v != base[k] and k != "cap_ns":
             words += ["--" + k.replace("_", "-"), _num(v)]

@@ -46,7 +46,7 @@ def terrain_command(doc: dict, name: str) -> str:
         words += ["--variants", ",".join(variants)]
     base = TerrainOptions().to_json()
     for k, v in doc.get("options", {}).items():
-        if k in ("noise_scale", "payload_kg", "latency_ticks") and v != base.get(k, 0):
+        if k in ("noise_scale", "payload_kg", "latency_ticks", "transport") and v != base.get(k, 0):
             words += ["--" + k.replace("_", "-"), f"{v:g}" if isinstance(v, float) else str(v)]
     return shlex.join(words + ["-o", name])
 

@@ -54,10 +54,11 @@ class TerrainOptions:
     blind_steps: int = 10          # past the edge (0.50..0.65 m) and 0.8 m on
     step_length: float = 0.15
     latency_ticks: int = 0         # control-loop latency (sim_target.direct.DirectLoop)
+    transport: str = "direct"      # direct | can (hil.can_loop.CanLoop)
 
     def to_json(self) -> dict:
-        from hil.bench.push_cell import without_default_latency
-        return without_default_latency(dataclasses.asdict(self))
+        from hil.bench.push_cell import without_later_defaults
+        return without_later_defaults(dataclasses.asdict(self))
 
 
 def terrain_grid(seeds: int, variants=tuple(VARIANTS), block_heights=BLOCK_HEIGHTS, step_downs=STEP_DOWNS,
@@ -74,7 +75,7 @@ def run_terrain_cell(run: TerrainRun, o: TerrainOptions) -> dict:
     from hil.scenarios import ScenarioOptions, run_blind, run_terrain
     wall0 = time.time()
     opts = ScenarioOptions(seed=run.seed, payload_kg=o.payload_kg, noise_scale=o.noise_scale,
-                           ablation=VARIANTS[run.variant], latency_ticks=o.latency_ticks)
+                           ablation=VARIANTS[run.variant], latency_ticks=o.latency_ticks, transport=o.transport)
     if run.kind == "blocks":
         r = run_terrain(run.height, o.block_steps, o.step_length, opts=opts)
     else:

@@ -55,7 +55,8 @@ def add_parser(subparsers) -> ArgParser:
                    help=f"comma list of {', '.join(VARIANTS)} (default both)")
     p.add_argument("--noise-scale", type=float_arg(0.0, 10.0), default=1.0, help="sensor noise scale (0 = none)")
     p.add_argument("--payload-kg", type=float_arg(0.0, 40.0, "kg"), default=0.0)
-    from hil.bench_cli import latency_option
+    from hil.bench_cli import latency_option, transport_option
+    transport_option(p)
     latency_option(p)
     p.add_argument("--jobs", type=int_arg(1, 256), default=os.cpu_count() or 1, help="local processes")
     p.add_argument("--cluster", type=_cluster, default=None,
@@ -88,7 +89,10 @@ def run(a, ap) -> int:
     seeds = a.seeds or (QUICK["seeds"] if a.quick else 50)
     blocks = a.block_heights or (QUICK["block_heights"] if a.quick else BLOCK_HEIGHTS)
     downs = a.step_downs or (QUICK["step_downs"] if a.quick else STEP_DOWNS)
-    o = TerrainOptions(noise_scale=a.noise_scale, payload_kg=a.payload_kg, latency_ticks=a.latency_ticks)
+    o = TerrainOptions(noise_scale=a.noise_scale, payload_kg=a.payload_kg, latency_ticks=a.latency_ticks,
+                       transport=a.transport)
+    from hil.bench_cli import transport_check
+    transport_check(o, ap)
     runs = terrain_grid(seeds, a.variants, blocks, downs, hole=not a.no_hole)
     print(f"hil bench terrain: {len(runs)} runs ({seeds} seeds); options {o.to_json()}; "
           + (f"cluster {a.cluster}" if a.cluster else f"{a.jobs} local processes"))

@@ -60,3 +60,64 @@ def test_request_stop_ends_with_feet_together():
     last = [s for s in pl.segments if s.phase == Phase.STEP][-1]
     stance = pl.feet_after(len(pl.segments) - 1)[last.stance]
     assert last.target[0] == pytest.approx(stance[0])
+
+
+def _walk_on(retire: bool, steps: int = 300) -> FootstepPlan:
+    """A plan walking on until stopped, driven as the controller drives it: each step
+    extended, adjusted in time and place, landed a little off target; then stopped."""
+    pl = FootstepPlan.walk(W, GaitParams(), FEET, 0.0, 0, 0.1, RIGHT)
+    for k in range(1, steps):
+        if retire:
+            pl.retire_before(k)
+        pl.extend_if_continuous(k)
+        if pl.segments[k].phase == Phase.STEP:
+            pl.adjust_step(k, (0.001 * (k % 7), -0.002 * (k % 3)), 0.01 * (k % 5 - 2))
+            s = pl.segments[k]
+            pl.rebase_after_landing(k, (s.target[0] + 0.004 * (k % 2), s.target[1] - 0.05 * (k % 11 == 0)))
+    if retire:
+        pl.retire_before(steps)
+    pl.request_stop(steps)
+    return pl
+
+
+def test_a_long_walk_updates_only_the_live_segments_with_the_values_of_a_full_recursion():
+    """A plan walking on until stopped grows a segment a step. With the history retired
+    (the controller retires the segments before the current one every tick) the live
+    segments hold exactly what a recursion over the whole plan gives, and no update reads
+    the history: poisoned, it changes nothing live (so the work per update does not grow
+    with the steps walked)."""
+    full, live = _walk_on(retire=False), _walk_on(retire=True)
+    k = live.live
+    assert k == 300 and len(live.segments) == len(full.segments) > 300
+    fields = ("phase", "t_start", "t_end", "zmp", "xi_eos", "target", "delta_xi", "delta_t")
+    for a, b in zip(full.segments[k:], live.segments[k:]):
+        assert [getattr(a, f) for f in fields] == [getattr(b, f) for f in fields]
+    assert live.feet_after(len(live.segments) - 1) == full.feet_after(len(full.segments) - 1)
+    live.segments[:k] = [_History() for _ in range(k)]
+    before = [[getattr(s, f) for f in fields] for s in live.segments[k:]]
+    live.recompute()
+    live.adjust_step(k + 1, (0.0, 0.0), 0.0)
+    live.rebase_after_landing(k + 1, live.segments[k + 1].target)
+    assert [[getattr(s, f) for f in fields] for s in live.segments[k:]] == before
+    assert live.feet_after(len(live.segments) - 1) == full.feet_after(len(full.segments) - 1)
+
+
+class _History:
+    """A retired segment that fails the test when anything reads or writes it."""
+
+    def __getattr__(self, name):
+        raise AssertionError(f"an update read the history ({name})")
+
+    def __setattr__(self, name, value):
+        raise AssertionError(f"an update wrote the history ({name})")
+
+
+def test_retiring_keeps_the_history_readable_and_never_passes_the_last_segment():
+    pl = plan(4, 0.2)
+    ref = [pl.feet_after(i) for i in range(len(pl.segments))]
+    pl.retire_before(3)
+    assert [pl.feet_after(i) for i in range(len(pl.segments))] == ref
+    pl.retire_before(1)                      # never backwards
+    assert pl.live == 3
+    pl.retire_before(10 ** 6)
+    assert pl.live == len(pl.segments) - 1

@@ -221,6 +221,7 @@ class WalkingController:
         plan = self.plan
         plan.extend_if_continuous(self.k)
         k = self.k = plan.index_at(t, self.k)
+        plan.retire_before(k)          # the segments before the current one are history
         seg = plan.segments[k]
         in_ssp = False
         if seg.phase == Phase.STEP:

@@ -13,6 +13,11 @@ Landing adjustments (eq. 15) and step-time adjustments (eq. 19) of the current s
 applied with `adjust_step`: the landing point and everything after it are translated by
 the landing change, later segments are shifted in time by the time change, and the
 recursion is redone — the following steps stay consistent with the changed one.
+
+The segments before the current one are history (`retire_before`): nothing reads or
+changes them again, so every update starts at the first live segment. A plan walking on
+until stopped grows by one segment a step; without this the recursion, the final feet
+and the rest ZMP would cost in proportion to the steps walked since the plan began.
 """
 from __future__ import annotations
 
@@ -68,6 +73,17 @@ class FootstepPlan:
     continuous: bool = False
     step_length: float = 0.0
     feet0: tuple[Point, Point] = ((0.0, 0.0), (0.0, 0.0))  # foot positions before segment 0
+    live: int = 0                       # first segment still read or changed (retire_before)
+    feet_live: tuple[Point, Point] | None = None   # foot positions before segment `live` (None: feet0)
+
+    def retire_before(self, k: int) -> None:
+        """Segments before k are history: their landings are folded into the feet
+        before the first live segment, and no update visits them again."""
+        if k <= self.live:
+            return
+        k = min(k, len(self.segments) - 1)
+        self.feet_live = tuple(self.feet_after(k - 1))
+        self.live = k
 
     # -- construction -----------------------------------------------------------------
     @staticmethod
@@ -119,8 +135,10 @@ class FootstepPlan:
 
     def feet_after(self, k: int) -> list[Point]:
         """Planned foot positions after segment k."""
-        pos = [self.feet0[LEFT], self.feet0[RIGHT]]
-        for s in self.segments[:k + 1]:
+        base = self.feet0 if self.feet_live is None or k < self.live else self.feet_live
+        pos = [base[LEFT], base[RIGHT]]
+        first = 0 if base is self.feet0 else self.live
+        for s in self.segments[first:k + 1]:
             if s.phase == Phase.STEP:
                 pos[s.swing] = s.target
         return pos
@@ -137,11 +155,11 @@ class FootstepPlan:
 
     # -- updates ----------------------------------------------------------------------
     def recompute(self) -> None:
-        """Backward recursion of the CP end-of-step over all segments."""
+        """Backward recursion of the CP end-of-step over the live segments."""
         segs = self.segments
         nxt = segs[-1].zmp
         segs[-1].xi_eos = nxt
-        for k in range(len(segs) - 2, -1, -1):
+        for k in range(len(segs) - 2, self.live - 1, -1):
             s1 = segs[k + 1]
             T = s1.t_end - s1.t_start
             if math.isinf(T) or s1.phase == Phase.STAND:
@@ -249,7 +267,7 @@ class FootstepPlan:
             return
         pos = self.feet_after(len(segs) - 1)
         c = _mid(pos[LEFT], pos[RIGHT])
-        for s in segs:
+        for s in segs[self.live:]:
             if s.phase in (Phase.STOP, Phase.STAND):
                 s.zmp = c
 

@@ -34,6 +34,7 @@ def test_a_walk_over_can_goes_through_the_controller_process_and_is_the_same_eve
     got = [(t.src.name, t.dst.name) for t in proc.sm.transitions]
     assert got == [("INIT", "READY"), ("READY", "STAND"), ("STAND", "WALK"), ("WALK", "STAND")]
     assert proc.ctrl is r.ctrl and r.ctrl.steps_completed == 2
+    assert r.ctrl.plan.live == r.ctrl.k > 0       # the core retires the plan's history every tick
     # every tick's twelve commands went over the bus and were taken by the drivers
     assert emu.stats.steps == proc.tick_index
     assert emu.stats.commands_accepted >= 12 * (proc.tick_index - 50)

@@ -12,7 +12,9 @@ time (the two-process runs are not: their LCM commands land on ticks the harness
 not fix).
 
 What differs from direct mode, by design (it is what the transport adds):
-- the sensors: the fake robot's latency (``config/sim_can.toml [latency]``), the codec's
+- the sensors: the fake robot's latency (``config/sim_can.toml [latency]``; the loop
+  carries the IMU's orientation forward over its age, ``[sensors] imu_latency_s`` of the
+  process config, here the fake robot's imu_ticks at the run's rate), the codec's
   quantisation and frame counters; the noise is direct mode's figures (``NoiseParams``)
   times the scenario's scale, from its seed, as ``hil sim --noise-scale``;
 - the lead-in: the state machine starts in INIT and the operator's intent reaches the
@@ -42,7 +44,8 @@ class CanLoop:
     steps) behind the CAN path; ``params`` the core's, at its ``rate_hz``."""
 
     def __init__(self, sim, controller, params: ControllerParams, seed: int, noise_scale: float,
-                 process_config: str | None = None, sim_config: str | None = None):
+                 process_config: str | None = None, sim_config: str | None = None,
+                 imu_latency_s: float | None = None):
         import lcm
 
         from drivers.factory import open_buses
@@ -60,6 +63,11 @@ class CanLoop:
         sc = with_noise(load_sim_config(sim_config or config_path("sim_can.toml"), buses=L.buses),
                         noise_scale, seed)
         emu_cfg = dataclasses.replace(sc.emulator, clock="lockstep", control_rate_hz=params.rate_hz)
+        # the loop is told its robot's IMU age, as a process config tells it: here the fake
+        # robot's, in ticks of this rate (None), or as given (0: the orientation taken late)
+        if imu_latency_s is None:
+            imu_latency_s = emu_cfg.latency.imu_ticks / params.rate_hz
+        cfg = dataclasses.replace(cfg, sensors=dataclasses.replace(cfg.sensors, imu_latency_s=imu_latency_s))
         self.sim, self.ctrl = sim, controller
         self.dt = 1.0 / params.rate_hz
         self.lines: list[str] = []

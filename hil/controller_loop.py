@@ -39,6 +39,7 @@ import traceback
 from typing import Callable, Sequence
 
 from hil.control.controller import ControllerError, WalkingController
+from hil.control.imu_latency import with_imu_carried_forward
 from hil.control.params import ControllerParams
 from hil.loop_clock import frozen_gc, run_lockstep, run_realtime
 from hil.loop_timing import LoopTimer
@@ -124,6 +125,7 @@ class ControllerProcess:
         self.fault_count = 0
         self.state_at_shutdown: State | None = None
         self.tick_cost = None             # hil.tick_cost.TickCost when attached (--tick-cost)
+        self.imu_latency_s = cfg.sensors.imu_latency_s   # the core gets the IMU carried forward by it
 
     def _open_lcm(self, hmac_key: bytes | None, estop_lc) -> None:
         """The telemetry publisher (its own thread) and the command receivers."""
@@ -225,7 +227,7 @@ class ControllerProcess:
         cmd = self._safe
         c0 = _clock_ns()
         try:
-            c = self.ctrl.step(s, intent)
+            c = self.ctrl.step(with_imu_carried_forward(s, self.imu_latency_s), intent)
         except ControllerError as e:
             sm.fault(f"controller: {e}")
         except Exception as e:  # noqa: BLE001 - IK / numerics: fail safe, keep running
@@ -250,7 +252,7 @@ class ControllerProcess:
             sm.controller_reset = False
         c0 = time.perf_counter_ns()
         try:
-            self.ctrl.step(s, sm.take_intent())
+            self.ctrl.step(with_imu_carried_forward(s, self.imu_latency_s), sm.take_intent())
         except Exception as e:  # noqa: BLE001 - telemetry only: report, retry from scratch
             self.observe_errors += 1
             if self.observe_errors == 1 or self.observe_errors % 500 == 0:

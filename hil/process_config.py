@@ -73,6 +73,15 @@ LEASE_LOSS_ACTIONS = ("stop", "damping")
 
 
 @dataclass(frozen=True)
+class SensorsSpec:
+    """What the robot's sensor path does to a sample before the loop reads it."""
+
+    imu_latency_s: float = 0.0      # age of the IMU's orientation when the loop reads it; the
+    #                                 loop carries it forward by the gyro over this age before the
+    #                                 core (hil.control.imu_latency; 0 = taken as it is)
+
+
+@dataclass(frozen=True)
 class ProcessConfig:
     controller: str                 # control core parameters (path, relative to this file)
     buses: str                      # CAN bus configuration (path, relative to this file)
@@ -82,6 +91,7 @@ class ProcessConfig:
     safety: SafetySpec = field(default_factory=SafetySpec)
     lcm: LcmSpec = field(default_factory=LcmSpec)
     operator: OperatorSpec = field(default_factory=OperatorSpec)
+    sensors: SensorsSpec = field(default_factory=SensorsSpec)
 
 
 def _fb_torque() -> tuple[float, float]:
@@ -129,6 +139,7 @@ LIMITS = {
     "lcm.sim_ack_timeout_s": (0.01, 60.0, "s"),
     "lcm.max_ttl": (0, 255, "hops"),
     "operator.lease_timeout_s": (0.05, 60.0, "s"),
+    "sensors.imu_latency_s": (0.0, 0.05, "s"),
 }
 CHOICES = {"loop.clock": CLOCKS, "operator.on_lease_loss": LEASE_LOSS_ACTIONS}
 

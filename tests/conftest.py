@@ -39,7 +39,7 @@ SLOW_MODULES = HIL_MODULES | {
     "test_hil_loop", "test_lcm_java", "test_lcm_monitoring", "test_cli", "test_plot", "test_hil_run_log",
     "test_operator_auth", "test_operator_flood", "test_export", "test_read_only", "test_tick_cost",
     "test_bench_quick", "test_bench_dask", "test_bench_double_support", "test_bench_ablation_sweep",
-    "test_bench_terrain_sim", "test_bench_terrain_geometry", "test_can_loop",
+    "test_bench_terrain_sim", "test_bench_terrain_geometry", "test_can_loop", "test_imu_latency",
 }
 
 FIGURES: list = []

@@ -214,7 +214,7 @@ def test_cli_table_csv_png(calls, tmp_path, capsys):
     (["--seeds", "0"], "--seeds"),
     (["--noise-scale", "0", "--seeds", "2"], "--seeds"),
     (["--start-ns", "1", "--resolution-ns", "4"], "--start-ns"),
-    (["--transport", "can"], "--transport"),
+    (["--transport", "can", "--latency-ticks", "1"], "--latency-ticks"),
     (["--cluster", "localhost:8786"], "--cluster"),
     (["-o", "x.txt"], "-o"),
 ])

@@ -24,7 +24,7 @@ PACKAGES = ("robot", "hil", "drivers", "lcmtypes", "sim_target")
 ALLOWED = {"robot": {"robot"}, "hil.control": {"robot", "hil.control"}, "drivers": {"robot", "drivers"},
            "lcmtypes": {"robot", "lcmtypes"}, "sim_target": {"robot", "drivers", "lcmtypes", "sim_target"},
            "hil": {"robot", "hil", "hil.control", "drivers", "lcmtypes", "sim_target"}}
-SIM_IMPORTERS = {"hil.cli", "hil.scenarios", "hil.identify"}
+SIM_IMPORTERS = {"hil.cli", "hil.scenarios", "hil.identify", "hil.can_loop"}
 
 
 def _module(path: Path) -> str:

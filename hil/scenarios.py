@@ -142,6 +142,8 @@ class Run:
         self.max_dt = 0.0
         self.t_push_end: float | None = None
         self._tick = 0
+        self.weight_n = float(self.sim.m.body_mass.sum()) * 9.81
+        self.peak_ft_n = 0.0              # the larger F/T normal force of any tick (landing impacts)
 
     def on_tick(self, loop: DirectLoop) -> bool:
         tm = self.ctrl.telemetry
@@ -154,6 +156,9 @@ class Run:
                 self.max_dxi[a] = tm.delta_xi_eos[a]
         if abs(tm.delta_t) > abs(self.max_dt):
             self.max_dt = tm.delta_t
+        fl, fr = self.sim.ft_normal_n()
+        if fl > self.peak_ft_n or fr > self.peak_ft_n:
+            self.peak_ft_n = max(fl, fr)
         if self.trace is not None and self._tick % 2 == 0:
             self.trace.append(dataclasses.replace(tm))
         if self.log is not None:
@@ -196,9 +201,10 @@ class Run:
             survived, self.reason = False, f"completed {self.ctrl.steps_completed} of {steps_wanted} steps"
         if survived and not self.standing_at_end():
             survived, self.reason = False, "not standing at the end"
+        extra = {**(extra or {}), "peak_ft_normal_bw": self.peak_ft_n / self.weight_n}
         res = ScenarioResult(self.name, survived, self.fall_time, round(self.loop.t, 4), self.ctrl.steps_completed,
                              float(g.com[0] - self.x0), self.max_cp_err, round(time.time() - wall0, 3),
-                             extra or {}, self.reason, self.trace, self.push_times)
+                             extra, self.reason, self.trace, self.push_times)
         if self.opts.plot:
             plot_result(res, self.opts.plot, seed=self.opts.seed, ablation=self.opts.ablation)
         return res

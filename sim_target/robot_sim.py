@@ -160,6 +160,12 @@ class RobotSim:
                       sd[a["imu_accel"]:a["imu_accel"] + 3].copy())
         return SensorData(self.time if t is None else t, q, qd, tau, fl, fr, imu)
 
+    def ft_normal_n(self) -> tuple[float, float]:
+        """The two F/T sensors' normal force now (N, loaded > 0; as ``sensors`` reports it,
+        without the sensor model): what a landing loads the sensor and the leg with."""
+        sd, a = self.d.sensordata, self._sadr
+        return -float(sd[a["l_ft_force"] + 2]), -float(sd[a["r_ft_force"] + 2])
+
     def ground_truth(self) -> GroundTruth:
         m, d = self.m, self.d
         mujoco.mj_subtreeVel(m, d)

@@ -16,6 +16,9 @@ def test_walk_in_place_survives_and_ends_standing():
     assert r.steps_completed == 8
     assert abs(r.distance_m) < 0.1
     assert r.max_cp_error_m < 0.05
+    # the landings load one F/T sensor with more than the weight (issue 19's impact row;
+    # docs/RESULTS.md has the figures)
+    assert 1.2 < r.extra["peak_ft_normal_bw"] < 10.0
 
 
 def test_walk_forward_travels_with_noise():
@@ -78,6 +81,7 @@ def test_paper_lateral_push_survives_with_adjustors_and_falls_without():
     assert ok.survived, ok.reason
     assert ok.extra["max_delta_xi_eos_m"][1] > 0.05        # the landing moved out (left)
     assert ok.extra["czmp_saturated_s"] > 0.0
+    assert ok.extra["peak_ft_normal_bw"] > 1.2
     no = run_push("left", 30.0, opts=ScenarioOptions(ablation="no-adjustors"))
     assert not no.survived
 

@@ -142,7 +142,7 @@ class Run:
         self.max_dt = 0.0
         self.t_push_end: float | None = None
         self._tick = 0
-        self.weight_n = float(self.sim.m.body_mass.sum()) * 9.81
+        self.weight_n = float(self.sim.m.body_mass.sum()) * abs(float(self.sim.m.opt.gravity[2]))   # the model's own g
         self.peak_ft_n = 0.0              # the larger F/T normal force of any tick (landing impacts)
 
     def on_tick(self, loop: DirectLoop) -> bool:

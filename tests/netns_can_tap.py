@@ -14,6 +14,8 @@ from typing import Any, Callable
 
 from tests.netns_processes import HarnessError
 
+RESEND_AFTER_S = 1.0       # probe(): not every driver answered by then: the SYNC is sent once more
+
 DAMPING, IMPEDANCE = 1, 2         # JointMode on the wire (low two bits of MOTOR_FB status)
 FB_FAULT, FB_TIMEOUT = 0x04, 0x08  # drivers.protocol.FbStatus
 
@@ -173,7 +175,18 @@ class CanTap:
             got = {f["node"]: f["status"] for f in frames
                    if f["kind"] == "motor_fb" and f["counter"] == counter & 0xFF}
             return got if want <= set(got) else None
-        return self.wait(answered, start, timeout_s, f"answer of every driver to SYNC {counter}")
+        # a datagram lost on the loopback under load (the tap's SYNC on one bus) leaves the
+        # lock-step fake robot waiting for that bus: the same SYNC once more completes it (a
+        # bus that had it ignores the repeat, sim_target/sync.py), and changes nothing else
+        first = min(RESEND_AFTER_S, timeout_s)
+        try:
+            return self.wait(answered, start, first, f"answer of every driver to SYNC {counter}")
+        except HarnessError:
+            if timeout_s <= first:
+                raise
+        for i in range(len(self.buses)):
+            self.send(i, p.SYNC_ID, data)
+        return self.wait(answered, start, timeout_s - first, f"answer of every driver to SYNC {counter}")
 
     def close(self) -> None:
         self._stop.set()
